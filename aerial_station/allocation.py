@@ -1,0 +1,54 @@
+"""Tilt-rotor allocation (eq. 3): body wrench <-> planar rotor thrust vectors <-> (thrust, tilt).
+
+The planar thrust of rotor i is T_i = [T_i cos(theta_i); T_i sin(theta_i)] in its (u1_i, u2_i) basis
+(vehicle.py). Force f_i = U_i T_i; torque r_i x f_i + drag, with drag -spin_i c_d f_i (reaction torque
+about the thrust axis, CCW rotor -> CW torque). B (6 x 2 n_r) stacks these columns; B^+ is precomputed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aerial_station.vehicle import VehicleParams, rotor_geometry
+from teleop.lie import hat
+
+
+def allocation_matrix(params: VehicleParams) -> np.ndarray:
+    """B in R^{6 x 2 n_r}: w = [f_B1; tau_B1] = B [T_1; ...; T_nr] (eq. 3)."""
+    g = rotor_geometry(params)
+    n = params.n_rotors
+    B = np.zeros((6, 2 * n))
+    for i in range(n):
+        moment = hat(g.r[i]) - g.spin[i] * params.drag_coefficient * np.eye(3)
+        for k, u in enumerate((g.u1[i], g.u2[i])):
+            B[:3, 2 * i + k] = u
+            B[3:, 2 * i + k] = moment @ u
+    return B
+
+
+class Allocation:
+    """Precomputed B, B^+ for one vehicle. ``E(i)`` selects rotor i's two rows of B^+ w (eq. 4)."""
+
+    def __init__(self, vehicle: VehicleParams):
+        self.vehicle = vehicle
+        self.n_rotors = vehicle.n_rotors
+        self.B = allocation_matrix(vehicle)
+        self.B_pinv = np.linalg.pinv(self.B)
+        # B^+ reshaped so that B_pinv_rotors[i] = E_i B^+ (2 x 6)
+        self.B_pinv_rotors = self.B_pinv.reshape(self.n_rotors, 2, 6)
+        self._planar = np.zeros(2 * self.n_rotors)
+
+    def planar_thrusts(self, w_body: np.ndarray) -> np.ndarray:
+        """[T_1; ...; T_nr] = B^+ w as an (n_r, 2) array (eq. 3)."""
+        return (self.B_pinv @ w_body).reshape(self.n_rotors, 2)
+
+    def wrench_to_rotors(self, w_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body wrench -> (thrust magnitudes (n_r,), tilt angles (n_r,)), theta = atan2(T_s, T_c)."""
+        T = self.planar_thrusts(w_body)
+        return np.hypot(T[:, 0], T[:, 1]), np.arctan2(T[:, 1], T[:, 0])
+
+    def rotors_to_wrench(self, thrust: np.ndarray, tilt: np.ndarray) -> np.ndarray:
+        """(thrust, tilt) -> body wrench [f_B1; tau_B1] = B [T cos(theta); T sin(theta)]."""
+        self._planar[0::2] = thrust * np.cos(tilt)
+        self._planar[1::2] = thrust * np.sin(tilt)
+        return self.B @ self._planar

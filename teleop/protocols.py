@@ -1,0 +1,88 @@
+"""The two hardware boundaries as small Protocols (DESIGN.md section 2).
+
+A backend exposes only what the hardware does: measured state out, actuator setpoints in.
+``hold()`` / ``safe_stop()`` never raise. Implementations: ``sim_backend`` (simulation),
+``aerial_station.backends.px4_mavlink`` (PX4), a real leader arm driver for ``MasterDevice``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass
+class VehicleState:
+    """Measured vehicle state as the estimator/mocap reports it (never simulator ground truth)."""
+
+    t: float = 0.0  # backend time of the measurement [s]
+    p_world: np.ndarray = field(default_factory=lambda: np.zeros(3))  # position of B1 origin in W [m]
+    v_world: np.ndarray = field(default_factory=lambda: np.zeros(3))  # linear velocity in W [m/s]
+    R_world_body: np.ndarray = field(default_factory=lambda: np.eye(3))  # attitude of B1 in W
+    omega_body: np.ndarray = field(default_factory=lambda: np.zeros(3))  # angular velocity in B1 [rad/s]
+    thrust: np.ndarray = field(default_factory=lambda: np.zeros(6))  # rotor thrust feedback [N]
+    tilt: np.ndarray = field(default_factory=lambda: np.zeros(6))  # tilt servo feedback [rad]
+    healthy: bool = True  # False: backend lost / faulted; the station must not engage
+    fault: str = ""  # human-readable reason when not healthy
+
+
+@dataclass
+class ActuatorCommand:
+    """Per-rotor setpoints, the only thing a vehicle accepts."""
+
+    thrust: np.ndarray = field(default_factory=lambda: np.zeros(6))  # rotor thrust magnitudes [N]
+    tilt: np.ndarray = field(default_factory=lambda: np.zeros(6))  # arm tilt angles [rad]
+
+
+@runtime_checkable
+class VehicleBackend(Protocol):
+    """Aerial vehicle: sim or PX4. All methods are non-blocking."""
+
+    def read_state(self) -> VehicleState:
+        """Latest measured state (``healthy=False`` when the vehicle is lost)."""
+        ...
+
+    def write_command(self, cmd: ActuatorCommand) -> None:
+        """Send per-rotor thrust/tilt setpoints (the backend clips to its limits)."""
+        ...
+
+    def hold(self) -> None:
+        """Enter the vehicle's own safe state (hover hold / failsafe). Never raises."""
+        ...
+
+    def close(self) -> None:
+        """Release resources, leaving the vehicle in its own failsafe. Never raises."""
+        ...
+
+
+@dataclass
+class JointState:
+    """Measured master-arm joint state."""
+
+    t: float = 0.0  # device time [s]
+    q: np.ndarray = field(default_factory=lambda: np.zeros(7))  # joint angles [rad]
+    dq: np.ndarray = field(default_factory=lambda: np.zeros(7))  # joint velocities [rad/s]
+    tau: np.ndarray = field(default_factory=lambda: np.zeros(7))  # applied (commanded, clipped) torques [N m]
+    healthy: bool = True
+    fault: str = ""
+
+
+@runtime_checkable
+class MasterDevice(Protocol):
+    """Master leader arm: sim or hardware. Torque-controlled."""
+
+    def read_state(self) -> JointState:
+        ...
+
+    def write_torque(self, tau: np.ndarray) -> None:
+        """Joint torque command [N m] (the device clips to its limits)."""
+        ...
+
+    def safe_stop(self) -> None:
+        """Zero torque / brake. Never raises."""
+        ...
+
+    def close(self) -> None:
+        ...
