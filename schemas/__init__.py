@@ -1,0 +1,42 @@
+"""Versioned wire messages, their strict msgpack codec and generated JSON Schema (DESIGN.md section 2).
+
+``encode(message) -> bytes``, ``decode(data) -> message`` (raises only :class:`DecodeError`).
+This package imports nothing from ``teleop`` (it sits at the bottom of the layering).
+"""
+
+from schemas.codec import DEFAULT_MAX_BYTES, DecodeError, decode, encode
+from schemas.fields import FieldError
+from schemas.messages import (
+    MESSAGE_TYPES,
+    MODES,
+    SCHEMA_MAJOR,
+    SCHEMA_MINOR,
+    SEVERITIES,
+    STATES,
+    Event,
+    FeedbackWrench,
+    Stamp,
+    Status,
+    Telemetry,
+    TwistCommand,
+)
+
+__all__ = [
+    "DEFAULT_MAX_BYTES",
+    "MESSAGE_TYPES",
+    "MODES",
+    "SCHEMA_MAJOR",
+    "SCHEMA_MINOR",
+    "SEVERITIES",
+    "STATES",
+    "DecodeError",
+    "Event",
+    "FeedbackWrench",
+    "FieldError",
+    "Stamp",
+    "Status",
+    "Telemetry",
+    "TwistCommand",
+    "decode",
+    "encode",
+]

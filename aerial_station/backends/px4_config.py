@@ -1,0 +1,85 @@
+"""Typed configuration of the PX4 MAVLink backend (TOML table ``[px4]`` in the aerial station config)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from teleop.config import doc
+
+
+@dataclass(frozen=True)
+class StreamRates:
+    """Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (511); 0 leaves the default."""
+
+    odometry_hz: float = field(default=200.0, metadata=doc("ODOMETRY rate [Hz]"))
+    highres_imu_hz: float = field(default=50.0, metadata=doc("HIGHRES_IMU rate [Hz]"))
+    sys_status_hz: float = field(default=2.0, metadata=doc("SYS_STATUS rate [Hz]"))
+    extended_sys_state_hz: float = field(default=2.0, metadata=doc("EXTENDED_SYS_STATE rate [Hz]"))
+
+
+@dataclass(frozen=True)
+class Px4Config:
+    """How the aerial station talks to PX4 (defaults: PX4 SITL onboard link on localhost)."""
+
+    url: str = field(
+        default="udpout:127.0.0.1:14580",
+        metadata=doc("pymavlink connection: udpin:HOST:PORT | udpout:HOST:PORT | /dev/ttyACM0"),
+    )
+    baud: int = field(default=921600, metadata=doc("serial baud rate (serial URLs only)"))
+    system_id: int = field(default=1, metadata=doc("our MAVLink system id (same system as the autopilot)"))
+    component_id: int = field(default=191, metadata=doc("our component id (MAV_COMP_ID_ONBOARD_COMPUTER)"))
+    target_system: int = field(default=1, metadata=doc("autopilot system id"))
+    target_component: int = field(default=1, metadata=doc("autopilot component id (MAV_COMP_ID_AUTOPILOT1)"))
+    setpoint_interface: Literal["thrust_body", "actuator_controls"] = field(
+        default="thrust_body",
+        metadata=doc("thrust_body: SET_ATTITUDE_TARGET; actuator_controls: SET_ACTUATOR_CONTROL_TARGET"),
+    )
+    rotor_group: int = field(default=0, metadata=doc("actuator_controls group for rotor thrusts"))
+    tilt_group: int = field(default=1, metadata=doc("actuator_controls group for arm tilts"))
+    tilt_range: float = field(default=math.pi / 2, metadata=doc("tilt angle at full-scale control [rad]"))
+    heartbeat_timeout: float = field(default=1.5, metadata=doc("autopilot heartbeat loss -> fault [s]"))
+    state_timeout: float = field(default=0.2, metadata=doc("odometry older than this -> unhealthy [s]"))
+    stream_min_duration: float = field(
+        default=1.2, metadata=doc("setpoints must have streamed this long before OFFBOARD/arm (PX4: > 1 s)")
+    )
+    stream_min_rate: float = field(
+        default=5.0, metadata=doc("minimum setpoint rate counted as streaming [Hz]")
+    )
+    setpoint_watchdog: float = field(
+        default=0.3, metadata=doc("engaged and no write_command for this long -> exit_action [s]")
+    )
+    exit_action: Literal["stop_streaming", "hold", "land"] = field(
+        default="hold",
+        metadata=doc("hold()/close(): stop_streaming (PX4 offboard-loss failsafe) | AUTO.LOITER | AUTO.LAND"),
+    )
+    command_retries: int = field(default=4, metadata=doc("mode/arm attempts before giving up"))
+    command_backoff: float = field(default=0.3, metadata=doc("first retry delay, doubled each retry [s]"))
+    signing_key_file: str = field(
+        default="", metadata=doc("MAVLink 2 signing key (32 raw bytes or 64 hex chars); empty: unsigned")
+    )
+    streams: StreamRates = field(default_factory=StreamRates, metadata=doc("requested telemetry rates"))
+
+    def __post_init__(self) -> None:
+        if not 0 < self.tilt_range <= math.pi:
+            raise ValueError("tilt_range must be in (0, pi]")
+        if self.stream_min_rate <= 2.0:
+            raise ValueError("stream_min_rate must exceed PX4's 2 Hz")
+        if self.stream_min_duration <= 1.0:
+            raise ValueError("stream_min_duration must exceed PX4's 1 s")
+
+
+def load_signing_key(path: str) -> bytes:
+    """32-byte secret key from a file holding 32 raw bytes or 64 hex characters."""
+    with open(path, "rb") as fh:
+        raw = fh.read()
+    text = raw.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(raw) == 32:
+        return raw
+    raise ValueError(f"{path}: signing key must be 32 raw bytes or 64 hex characters")

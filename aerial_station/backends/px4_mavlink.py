@@ -1,0 +1,643 @@
+"""PX4 MAVLink backend: a :class:`teleop.protocols.VehicleBackend` over pymavlink.
+
+Threads: one I/O thread owns reception, the 1 Hz onboard-computer HEARTBEAT, TIMESYNC, stream
+requests and the mode/arm transitions; the station's 200 Hz loop calls ``read_state()`` (a copy of
+the latest snapshot) and ``write_command()`` (one UDP datagram under a lock). Neither blocks.
+
+Setpoints. ``thrust_body``: SET_ATTITUDE_TARGET carrying the desired attitude (set with
+:meth:`set_attitude_target`; until then the attitude measured at the first ``write_command``) and
+the 3-D thrust of ``Allocation.rotors_to_wrench(cmd)`` in FRD, normalised by n_r T_max; tilts go
+to the pluggable :mod:`tilt_actuator`. ``actuator_controls``: SET_ACTUATOR_CONTROL_TARGET, rotor
+group T_i / T_max, tilt group tilt_i / tilt_range (firmware that honours it; stock PX4 >= 1.14
+ignores it). Engaging and exiting are non-blocking; see docs/px4.md.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire protocol
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from aerial_station.allocation import Allocation
+from aerial_station.backends import px4_mapping as mp
+from aerial_station.backends.px4_config import Px4Config, load_signing_key
+from aerial_station.backends.tilt_actuator import NullTiltActuator, TiltActuator
+from aerial_station.vehicle import VehicleParams
+from teleop.protocols import ActuatorCommand, VehicleState
+
+__all__ = ["Px4MavlinkBackend", "Px4Event", "Px4Status", "Px4Config"]
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without MAVLINK20
+    mavutil.set_dialect("common")
+
+
+
+# ---- the MAVLink link: I/O thread, heartbeat, telemetry, transitions -----------------------------
+
+_MSG_IDS = {
+    "odometry_hz": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+    "highres_imu_hz": mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
+    "sys_status_hz": mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+    "extended_sys_state_hz": mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+}
+_CRITICAL_SENSORS = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+)
+
+
+@dataclass(frozen=True)
+class Px4Event:
+    """Something the station should show: a refusal in the autopilot's own words, a transition..."""
+
+    t: float
+    kind: str  # connected | lost | mode | armed | confirmed | refused | failed | statustext | ...
+    text: str
+
+
+@dataclass
+class Px4Status:
+    connected: bool = False
+    armed: bool = False
+    main_mode: int = 0
+    sub_mode: int = 0
+    mode: str = ""
+    landed_state: int = 0
+    stream_ok: bool = False
+    bad_datagrams: int = 0
+    timesync_offset_s: float | None = None
+    timesync_rtt_s: float | None = None
+    last_statustext: str = ""
+
+
+@dataclass
+class _Transition:
+    name: str
+    send: Callable[[], None]
+    confirmed: Callable[[], bool]
+    blocker: Callable[[], str]  # "" when allowed now, else the reason
+    wait_until: float  # keep waiting for the blocker to clear until then
+    attempts: int = 0
+    next_t: float = 0.0
+
+
+class Px4Link:
+    """Owns the pymavlink connection and its thread. Thread-safe getters; sends under a lock."""
+
+    def __init__(self, config: Px4Config, *, clock=time.monotonic, stream_ok=lambda: False, on_tick=None):
+        self.config = config
+        self._clock = clock
+        self._stream_ok = stream_ok
+        self._on_tick = on_tick or (lambda now: None)
+        c = config
+        self.conn = mavutil.mavlink_connection(
+            c.url, baud=c.baud, source_system=c.system_id, source_component=c.component_id,
+            dialect="common", autoreconnect=True,
+        )
+        if c.signing_key_file:
+            self.conn.setup_signing(load_signing_key(c.signing_key_file), sign_outgoing=True)
+        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._events: queue.SimpleQueue[Px4Event] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="px4-mavlink", daemon=True)
+        self._st = Px4Status()
+        self._state = VehicleState(healthy=False, fault="no autopilot heartbeat yet")
+        self._state_rx = -1e9  # local receive time of the last good state
+        self._hb_rx = -1e9
+        self._att: tuple | None = None  # (time_boot_ms, q) from ATTITUDE_QUATERNION (fallback path)
+        self._att_rates = np.zeros(3)
+        self._odom_seen = -1e9
+        self._sensor_fault = ""
+        self._transitions: list[_Transition] = []
+        self._ts_pending: int | None = None
+        self._offset_ns: int | None = None
+        self._next_hb = self._next_ts = 0.0
+
+    # ---- lifecycle / thread -----------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=1.0)
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                m = self.conn.recv_match(blocking=True, timeout=0.01)
+                now = self._clock()
+                while m is not None:
+                    self._handle(m, now)
+                    m = self.conn.recv_match(blocking=False)
+                self._tick(now)
+            except Exception as exc:  # noqa: BLE001 - the link must survive bad input / OS errors
+                self.event("error", f"I/O thread: {exc!r}")
+                time.sleep(0.05)
+
+    def send(self, msg) -> None:
+        try:
+            with self._send_lock:
+                self.conn.mav.send(msg)
+        except Exception as exc:  # noqa: BLE001 - a send failure is a link problem, not a crash
+            self.event("error", f"send {msg.get_type()}: {exc!r}")
+
+    def event(self, kind: str, text: str) -> None:
+        self._events.put(Px4Event(self._clock(), kind, text))
+
+    def drain_events(self) -> list[Px4Event]:
+        out = []
+        while True:
+            try:
+                out.append(self._events.get_nowait())
+            except queue.Empty:
+                return out
+
+    # ---- getters ----------------------------------------------------------------------------------
+
+    def snapshot(self) -> VehicleState:
+        now = self._clock()
+        with self._lock:
+            s = self._state
+            st = VehicleState(s.t, s.p_world.copy(), s.v_world.copy(), s.R_world_body.copy(),
+                              s.omega_body.copy(), s.thrust.copy(), s.tilt.copy(), s.healthy, s.fault)
+            hb_age, state_age, sensor_fault = now - self._hb_rx, now - self._state_rx, self._sensor_fault
+        if hb_age > self.config.heartbeat_timeout:
+            st.healthy, st.fault = False, "autopilot heartbeat lost" if self._hb_rx > 0 else st.fault
+        elif state_age > self.config.state_timeout:
+            st.healthy, st.fault = False, "state stale (no ODOMETRY)"
+        elif sensor_fault:
+            st.healthy, st.fault = False, sensor_fault
+        elif st.healthy:
+            st.fault = ""
+        return st
+
+    def status(self) -> Px4Status:
+        with self._lock:
+            s = Px4Status(**self._st.__dict__)
+        s.connected = self._clock() - self._hb_rx <= self.config.heartbeat_timeout
+        s.stream_ok = self._stream_ok()
+        s.bad_datagrams = int(getattr(self.conn.mav, "total_receive_errors", 0))
+        return s
+
+    # ---- transitions ------------------------------------------------------------------------------
+
+    def request_mode(self, main: int, sub: int = 0, wait_for_stream: bool = False) -> None:
+        c = self.config
+
+        def send():
+            self._command(mavlink2.MAV_CMD_DO_SET_MODE, mp.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+        def confirmed():
+            with self._lock:
+                return self._st.main_mode == main and (sub == 0 or self._st.sub_mode == sub)
+
+        def blocker():
+            if not self.status().connected:
+                return "no autopilot heartbeat"
+            if wait_for_stream and not self._stream_ok():
+                return "setpoint stream not yet > 2 Hz for > 1 s"
+            return ""
+
+        wait = c.stream_min_duration + 2.0 if wait_for_stream else 0.0
+        name = f"mode {mp.mode_name(main, sub)}"
+        self._add(_Transition(name, send, confirmed, blocker, self._clock() + wait))
+
+    def request_arm(self, arm: bool) -> None:
+        def send():
+            self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+        def confirmed():
+            with self._lock:
+                return self._st.armed == arm
+
+        def blocker():
+            if not arm:
+                return "" if self.status().connected else "no autopilot heartbeat"
+            return self._arm_blocker()
+
+        wait = self.config.stream_min_duration + 4.0
+        self._add(_Transition("arm" if arm else "disarm", send, confirmed, blocker, self._clock() + wait))
+
+    def _arm_blocker(self) -> str:
+        """Arm only from a safe state: link and state healthy, OFFBOARD confirmed, stream alive, landed."""
+        state, st = self.snapshot(), self.status()
+        if not st.connected:
+            return "no autopilot heartbeat"
+        if not state.healthy:
+            return f"state unhealthy: {state.fault}"
+        if st.main_mode != mp.MAIN_OFFBOARD:
+            return f"not in OFFBOARD (mode {st.mode or '?'})"
+        if not st.stream_ok:
+            return "setpoint stream not alive"
+        if st.landed_state not in (mavlink2.MAV_LANDED_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_ON_GROUND):
+            return "not landed"
+        return ""
+
+    def flush_transitions(self, timeout: float) -> None:
+        """Wait (bounded) until pending transitions have been sent at least once."""
+        end = self._clock() + timeout
+        while self._clock() < end:
+            with self._lock:
+                if all(t.attempts > 0 for t in self._transitions):
+                    return
+            time.sleep(0.01)
+
+    def _add(self, tr: _Transition) -> None:
+        with self._lock:
+            # a new mode request replaces a pending one; arm/disarm likewise
+            kind = tr.name.split()[0]
+            self._transitions = [t for t in self._transitions if t.name.split()[0] != kind]
+            self._transitions.append(tr)
+
+    def _step_transitions(self, now: float) -> None:
+        with self._lock:
+            pending = list(self._transitions)
+        done = []
+        for tr in pending:
+            if tr.confirmed():
+                if tr.attempts:
+                    self.event("confirmed", f"{tr.name} confirmed by HEARTBEAT")
+                done.append(tr)
+                continue
+            if now < tr.next_t:
+                continue
+            reason = tr.blocker()
+            if reason:
+                if now > tr.wait_until:
+                    self.event("refused", f"{tr.name} not requested: {reason}")
+                    done.append(tr)
+                continue
+            if tr.attempts >= self.config.command_retries:
+                with self._lock:
+                    text = self._st.last_statustext
+                self.event("failed", f"{tr.name} not confirmed after {tr.attempts} attempts"
+                           + (f"; autopilot: {text}" if text else ""))
+                done.append(tr)
+                continue
+            tr.send()
+            tr.attempts += 1
+            tr.next_t = now + self.config.command_backoff * 2 ** (tr.attempts - 1)
+        if done:
+            with self._lock:
+                self._transitions = [t for t in self._transitions if t not in done]
+
+    def _command(self, command: int, *params: float) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        c = self.config
+        self.send(mavlink2.MAVLink_command_long_message(c.target_system, c.target_component, command, 0, *p))
+
+    # ---- periodic work ----------------------------------------------------------------------------
+
+    def _tick(self, now: float) -> None:
+        if now >= self._next_hb:
+            self._next_hb = now + 1.0
+            self.send(mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink2.MAV_STATE_ACTIVE, 3))
+        if now >= self._next_ts and now - self._hb_rx < self.config.heartbeat_timeout:
+            self._next_ts = now + 1.0
+            self._ts_pending = int(now * 1e9)
+            self.send(mavlink2.MAVLink_timesync_message(0, self._ts_pending, self.config.target_system,
+                                                        self.config.target_component))
+        with self._lock:
+            lost = self._st.connected and now - self._hb_rx > self.config.heartbeat_timeout
+            if lost:
+                self._st.connected = False
+        if lost:
+            self.event("lost", f"autopilot heartbeat lost (> {self.config.heartbeat_timeout:.1f} s)")
+        self._step_transitions(now)
+        self._on_tick(now)
+
+    def _request_streams(self) -> None:
+        for name, msg_id in _MSG_IDS.items():
+            hz = getattr(self.config.streams, name)
+            if hz > 0:
+                self._command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    # ---- reception ----------------------------------------------------------------------------------
+
+    def _t_local(self, time_usec: int, now: float) -> float:
+        """Autopilot boot time -> our clock via the TIMESYNC offset (receive time until synced)."""
+        if self._offset_ns is None:
+            return now
+        return (int(time_usec) * 1000 - self._offset_ns) / 1e9
+
+    def _handle(self, m, now: float) -> None:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            return
+        c = self.config
+        if m.get_srcSystem() != c.target_system:
+            return
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(m, now)
+
+    def _on_heartbeat(self, m, now: float) -> None:
+        if m.get_srcComponent() != self.config.target_component:
+            return
+        if m.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+            return
+        main, sub = mp.decode_custom_mode(m.custom_mode)
+        armed = mp.is_armed(m.base_mode)
+        with self._lock:
+            fresh = not self._st.connected
+            changed_mode = (main, sub) != (self._st.main_mode, self._st.sub_mode)
+            changed_arm = armed != self._st.armed
+            self._st.connected, self._st.armed = True, armed
+            self._st.main_mode, self._st.sub_mode, self._st.mode = main, sub, mp.mode_name(main, sub)
+            self._hb_rx = now
+        if fresh:
+            self.event("connected", f"autopilot heartbeat, mode {mp.mode_name(main, sub)}")
+            self._request_streams()
+        if changed_mode and not fresh:
+            self.event("mode", f"autopilot mode {mp.mode_name(main, sub)}")
+        if changed_arm:
+            self.event("armed", "armed" if armed else "disarmed")
+
+    def _store_state(self, od: mp.Odometry, now: float) -> None:
+        ok = mp.all_finite(od.p_world, od.v_world, od.R_world_body, od.omega_body)
+        with self._lock:
+            if not ok:
+                self._state.healthy, self._state.fault = False, "non-finite state from autopilot"
+                return
+            self._state = VehicleState(self._t_local(od.time_usec, now), od.p_world, od.v_world,
+                                       od.R_world_body, od.omega_body, healthy=True)
+            self._state_rx = now
+
+    def _on_odometry(self, m, now: float) -> None:
+        try:
+            od = mp.odometry_from_fields(m.time_usec, m.child_frame_id, (m.x, m.y, m.z), m.q,
+                                         (m.vx, m.vy, m.vz), (m.rollspeed, m.pitchspeed, m.yawspeed))
+        except ValueError:
+            with self._lock:
+                self._state.healthy, self._state.fault = False, "invalid quaternion in ODOMETRY"
+            return
+        self._odom_seen = now
+        self._store_state(od, now)
+
+    def _on_attitude_quaternion(self, m, now: float) -> None:
+        self._att = (m.q1, m.q2, m.q3, m.q4)
+        self._att_rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
+
+    def _on_local_position_ned(self, m, now: float) -> None:
+        """Fallback when the autopilot does not stream ODOMETRY."""
+        if now - self._odom_seen < self.config.state_timeout or self._att is None:
+            return
+        try:
+            od = mp.odometry_from_fields(m.time_boot_ms * 1000, mp.MAV_FRAME_LOCAL_NED, (m.x, m.y, m.z),
+                                         self._att, (m.vx, m.vy, m.vz), self._att_rates)
+        except ValueError:
+            return
+        self._store_state(od, now)
+
+    def _on_highres_imu(self, m, now: float) -> None:
+        with self._lock:
+            self.imu_gyro_body = mp.frd_to_flu((m.xgyro, m.ygyro, m.zgyro))
+            self.imu_acc_body = mp.frd_to_flu((m.xacc, m.yacc, m.zacc))
+
+    def _on_sys_status(self, m, now: float) -> None:
+        bad = m.onboard_control_sensors_present & m.onboard_control_sensors_enabled
+        bad &= ~m.onboard_control_sensors_health & _CRITICAL_SENSORS
+        with self._lock:
+            self._sensor_fault = f"autopilot reports unhealthy gyro/accel (mask {bad:#x})" if bad else ""
+
+    def _on_extended_sys_state(self, m, now: float) -> None:
+        with self._lock:
+            self._st.landed_state = int(m.landed_state)
+
+    def _on_command_ack(self, m, now: float) -> None:
+        if m.result in (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS):
+            return
+        name = mavlink2.enums["MAV_CMD"].get(m.command)
+        result = mavlink2.enums["MAV_RESULT"].get(m.result)
+        with self._lock:
+            text = self._st.last_statustext
+        self.event("refused", f"{name.name if name else m.command}: {result.name if result else m.result}"
+                   + (f"; autopilot: {text}" if text else ""))
+
+    def _on_statustext(self, m, now: float) -> None:
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        with self._lock:
+            self._st.last_statustext = text
+        self.event("statustext", text)
+
+    def _on_timesync(self, m, now: float) -> None:
+        if m.tc1 == 0:  # the autopilot asks us: answer with our clock
+            self.send(mavlink2.MAVLink_timesync_message(int(now * 1e9), m.ts1, m.get_srcSystem(),
+                                                        m.get_srcComponent()))
+        elif self._ts_pending is not None and m.ts1 == self._ts_pending:
+            offset, rtt = mp.timesync_offset_ns(m.ts1, m.tc1, int(now * 1e9))
+            self._ts_pending = None
+            if rtt < 0 or rtt > 0.5e9:
+                return
+            self._offset_ns = offset if self._offset_ns is None else int(0.8 * self._offset_ns + 0.2 * offset)
+            with self._lock:
+                self._st.timesync_offset_s, self._st.timesync_rtt_s = self._offset_ns / 1e9, rtt / 1e9
+
+
+class _SetAttitudeTargetExt(mavlink2.MAVLink_set_attitude_target_message):
+    """SET_ATTITUDE_TARGET plus the thrust_body[3] MAVLink 2 extension (see px4_mapping)."""
+
+    def __init__(self, *args, thrust_body=(0.0, 0.0, 0.0)):
+        super().__init__(*args)
+        self.thrust_body = [float(x) for x in thrust_body]
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        base = self.unpacker.pack(
+            self.time_boot_ms, *self.q, self.body_roll_rate, self.body_pitch_rate, self.body_yaw_rate,
+            self.thrust, self.target_system, self.target_component, self.type_mask,
+        )
+        return self._pack(mav, self.crc_extra, mp.thrust_body_payload(base, self.thrust_body), force_mavlink1)
+
+
+class Px4MavlinkBackend:
+    """VehicleBackend for PX4. ``engage(arm=...)`` / ``hold()`` drive the autopilot's mode."""
+
+    def __init__(
+        self,
+        config: Px4Config | None = None,
+        vehicle: VehicleParams | None = None,
+        tilt: TiltActuator | None = None,
+        clock=time.monotonic,
+    ):
+        self.config = config or Px4Config()
+        self.vehicle = vehicle or VehicleParams()
+        self._alloc = Allocation(self.vehicle)
+        self._tilt = tilt or NullTiltActuator(self.vehicle.n_rotors)
+        self._clock = clock
+        self._max_total = self.vehicle.n_rotors * self.vehicle.T_max
+        self._lock = threading.Lock()
+        self._R_d: np.ndarray | None = None
+        self._last_cmd = ActuatorCommand(np.zeros(self.vehicle.n_rotors), np.zeros(self.vehicle.n_rotors))
+        self._sent_times: deque[float] = deque(maxlen=400)
+        self._streaming = True  # False after hold(): setpoints are dropped until engage()
+        self._engaged = False
+        self._t0 = clock()
+        self.link = Px4Link(self.config, clock=clock, stream_ok=self.stream_ok, on_tick=self._watchdog)
+        self.link.start()
+
+    # ---- VehicleBackend -------------------------------------------------------------------------
+
+    def read_state(self) -> VehicleState:
+        st = self.link.snapshot()
+        with self._lock:
+            st.thrust = self._last_cmd.thrust.copy()
+            tilt = self._tilt.read()
+            st.tilt = np.where(np.isfinite(tilt), tilt, self._last_cmd.tilt)
+        return st
+
+    def write_command(self, cmd: ActuatorCommand) -> None:
+        thrust = np.asarray(cmd.thrust, dtype=float)
+        tilt = np.asarray(cmd.tilt, dtype=float)
+        n = self.vehicle.n_rotors
+        if thrust.shape != (n,) or tilt.shape != (n,) or not mp.all_finite(thrust, tilt):
+            self.link.event("rejected", "non-finite or mis-shaped ActuatorCommand dropped")
+            return
+        thrust = np.clip(thrust, self.vehicle.T_min, self.vehicle.T_max)
+        now = self._clock()
+        with self._lock:
+            self._last_cmd = ActuatorCommand(thrust, tilt.copy())
+            if not self._streaming:
+                return
+            self._sent_times.append(now)
+            if self._R_d is None:
+                self._R_d = self.link.snapshot().R_world_body
+            R_d = self._R_d
+        self._tilt.write(tilt)
+        if self.config.setpoint_interface == "thrust_body":
+            self._send_thrust_body(thrust, tilt, R_d, now)
+        else:
+            self._send_actuator_controls(thrust, tilt, now)
+
+    def hold(self) -> None:
+        """Stop streaming and apply ``exit_action`` (the vehicle's own safe state). Never raises."""
+        try:
+            with self._lock:
+                self._streaming = False
+                self._engaged = False
+            action = self.config.exit_action
+            if action == "hold":
+                self.link.request_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LOITER)
+            elif action == "land":
+                self.link.request_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LAND)
+            else:
+                self.link.event("exit", "setpoint stream stopped; PX4 offboard-loss failsafe takes over")
+        except Exception as exc:  # noqa: BLE001 - the stop path never raises
+            self.link.event("error", f"hold(): {exc!r}")
+
+    def close(self) -> None:
+        """hold(), let the I/O thread send the exit command once, then release. Never raises."""
+        try:
+            self.hold()
+            self.link.flush_transitions(timeout=0.3)
+        except Exception:  # noqa: BLE001
+            pass
+        try:
+            self.link.stop()
+        except Exception:  # noqa: BLE001
+            pass
+        try:
+            self._tilt.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+    # ---- engagement -------------------------------------------------------------------------------
+
+    def set_attitude_target(self, R_world_body_d: np.ndarray) -> None:
+        """Desired attitude sent with the thrust_body setpoint (the controller's R_d)."""
+        R = np.asarray(R_world_body_d, dtype=float)
+        if R.shape == (3, 3) and mp.all_finite(R):
+            with self._lock:
+                self._R_d = R.copy()
+
+    def engage(self, arm: bool = False) -> None:
+        """Resume streaming, then OFFBOARD once the stream is > 1 s old; then arm if asked."""
+        with self._lock:
+            if not self._streaming:
+                self._sent_times.clear()
+            self._streaming = True
+            self._engaged = True
+        self.link.request_mode(mp.MAIN_OFFBOARD, 0, wait_for_stream=True)
+        if arm:
+            self.link.request_arm(True)
+
+    def disengage(self) -> None:
+        self.hold()
+
+    def request_arm(self, arm: bool = True) -> None:
+        self.link.request_arm(arm)
+
+    def stream_ok(self) -> bool:
+        """PX4's rule: setpoints at > 2 Hz (we require stream_min_rate) for > 1 s, still flowing."""
+        now = self._clock()
+        with self._lock:
+            t = list(self._sent_times)
+            streaming = self._streaming
+        if not streaming or len(t) < 2 or now - t[-1] > 1.0 / self.config.stream_min_rate:
+            return False
+        start = t[-1]
+        for a in reversed(t[:-1]):  # walk back while gaps stay below 1 / rate
+            if start - a > 1.0 / self.config.stream_min_rate:
+                break
+            start = a
+        return t[-1] - start >= self.config.stream_min_duration
+
+    def drain_events(self) -> list[Px4Event]:
+        return self.link.drain_events()
+
+    def status(self) -> Px4Status:
+        return self.link.status()
+
+    # ---- internals ------------------------------------------------------------------------------
+
+    def _watchdog(self, now: float) -> None:
+        """Called by the I/O thread: engaged but the station stopped writing -> exit_action."""
+        with self._lock:
+            last = self._sent_times[-1] if self._sent_times else None
+            engaged = self._engaged
+        if engaged and last is not None and now - last > self.config.setpoint_watchdog:
+            self.link.event("watchdog", f"no setpoint for {now - last:.2f} s while engaged")
+            self.hold()
+
+    def _boot_ms(self, now: float) -> int:
+        return int((now - self._t0) * 1000) & 0xFFFFFFFF
+
+    def _send_thrust_body(self, thrust, tilt, R_d, now) -> None:
+        w = self._alloc.rotors_to_wrench(thrust, tilt)
+        tb = mp.thrust_body_frd(w[:3], self._max_total)
+        q = [float(c) for c in mp.quat_ned_frd_from_R_world_body(R_d)]
+        c = self.config
+        msg = _SetAttitudeTargetExt(
+            self._boot_ms(now), c.target_system, c.target_component,
+            mp.TYPEMASK_BODY_RATES_IGNORE | mp.TYPEMASK_THRUST_BODY_SET, q, 0.0, 0.0, 0.0,
+            float(min(1.0, np.linalg.norm(tb))), thrust_body=tb,
+        )
+        self.link.send(msg)
+
+    def _send_actuator_controls(self, thrust, tilt, now) -> None:
+        c = self.config
+        usec = int((now - self._t0) * 1e6)
+        rot = mp.pad8(mp.rotor_controls(thrust, self.vehicle.T_max))
+        til = mp.pad8(mp.tilt_controls(tilt, c.tilt_range))
+        mav = mavlink2
+        self.link.send(mav.MAVLink_set_actuator_control_target_message(
+            usec, c.rotor_group, c.target_system, c.target_component, rot))
+        self.link.send(mav.MAVLink_set_actuator_control_target_message(
+            usec, c.tilt_group, c.target_system, c.target_component, til))

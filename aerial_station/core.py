@@ -1,0 +1,201 @@
+"""AerialCore: one 200 Hz control period of the aerial station, as a pure numerical core.
+
+    interaction filter (eq. 13-21) -> controller at the current desired state (w0, G; A_i, b_i, T_i)
+    -> nominal jerk (eq. 22-23) -> saturation filter (eq. 24-28) -> feedback (eq. 29-31 | DOB | none)
+    -> integrate T_d, xi_d, dxi_d -> command w = w0 + G dxi_d (eq. 2) -> allocation (eq. 3)
+
+The command wrench reuses w0 and G from this period's controller evaluation, so the thrust change the
+saturation filter reasoned about (dT_i = dt A_i jerk) is exactly the one commanded.
+
+Command convention: ``xi_c = [v_c (W); Omega_c (desired body frame)]``, as in the paper; stations
+holding a world-frame angular rate use :meth:`AerialCore.twist_world_to_core`.
+Not engaged -> xi_c := 0, zero feedback (the desired pose is held); a rising edge of ``engaged``
+re-anchors the desired pose at the measured pose (:meth:`reset`). Non-finite inputs -> the previous
+actuator command (or hover at level attitude before the first good period), zero feedback,
+``diag.input_ok = False``; no state advances. A failed QP is flagged in ``diag`` (see the filters).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aerial_station.allocation import Allocation
+from aerial_station.controller import Controller
+from aerial_station.dob import WrenchObserver
+from aerial_station.feedback import FeedbackFilter, FeedbackWrench
+from aerial_station.interaction_filter import InteractionFilter
+from aerial_station.params import AerialCoreParams
+from aerial_station.reference import DesiredState
+from aerial_station.saturation_filter import SaturationFilter, nominal_jerk
+from aerial_station.vehicle import VehicleParams
+from teleop.lie import GRAVITY
+
+
+@dataclass
+class Diagnostics:
+    input_ok: bool = True  # False: non-finite input, previous command repeated
+    engaged: bool = False
+    interaction_active: bool = False  # stage 1 modified xi_c
+    saturation_active: bool = False  # stage 2 modified jerk_nom
+    interaction_feasible: bool = True
+    saturation_feasible: bool = True
+    interaction_status: str = "ok"
+    saturation_status: str = "ok"
+    slack: np.ndarray = field(default_factory=lambda: np.zeros(7))  # delta* of stage 1
+    thrust_margin: float = 0.0  # T_max - max_i ||T_i|| before clipping [N]
+    e_p: np.ndarray = field(default_factory=lambda: np.zeros(3))  # p - p_d (W) [m]
+    e_R: np.ndarray = field(default_factory=lambda: np.zeros(3))  # attitude error (B1)
+
+
+@dataclass
+class CoreOutput:
+    thrust: np.ndarray  # rotor thrust magnitudes (n_r,) [N]
+    tilt: np.ndarray  # arm tilt angles (n_r,) [rad]
+    wrench_body: np.ndarray  # commanded wrench [f_B1; tau_B1]
+    feedback_body: np.ndarray  # selected feedback wrench (filter | dob | none), B1
+    feedback_world: np.ndarray  # selected feedback wrench, W (send this to the master)
+    filter_feedback: FeedbackWrench  # eq. (29-31) parts, B1 and W (always computed)
+    diag: Diagnostics
+
+
+class AerialCore:
+    def __init__(self, vehicle: VehicleParams, params: AerialCoreParams | None = None):
+        self.params = p = params or AerialCoreParams()
+        self.vehicle = vehicle
+        self.dt = p.dt
+        self.alloc = Allocation(vehicle)
+        self.ctrl = Controller(vehicle, p.controller)
+        self.inter = InteractionFilter(dataclasses.replace(p.interaction, solver=p.solver))
+        self.sat = SaturationFilter(dataclasses.replace(p.saturation, solver=p.solver), vehicle.n_rotors)
+        self.fb = FeedbackFilter(p.feedback_gains)
+        self.dob = WrenchObserver(vehicle, p.dob)
+        self.desired = DesiredState()
+        n = vehicle.n_rotors
+        self.A = np.zeros((n, 2, 6))
+        self.b = np.zeros((n, 2))
+        self.T = np.zeros((n, 2))
+        self.jerk_nom = np.zeros(6)
+        self._fallback_jerk = np.zeros(6)
+        self._zero6 = np.zeros(6)
+        self._xi_c = np.zeros(6)
+        self._w_cmd = np.zeros(6)
+        self._w_applied = np.zeros(6)
+        self.diag = Diagnostics()
+        hover = self.alloc.wrench_to_rotors(np.array([0.0, 0.0, vehicle.mass * GRAVITY, 0.0, 0.0, 0.0]))
+        self.out = CoreOutput(
+            thrust=hover[0].copy(), tilt=hover[1].copy(), wrench_body=np.zeros(6),
+            feedback_body=np.zeros(6), feedback_world=np.zeros(6), filter_feedback=self.fb.out, diag=self.diag,
+        )
+        self._anchored = False
+        self._engaged_prev = False
+
+    # -- state -------------------------------------------------------------------------------------
+    def reset(self, p: np.ndarray, R: np.ndarray) -> None:
+        """Re-anchor the desired pose at the measured pose; zero desired twist/accel and integrals."""
+        self.desired.reset(p, R)
+        self.ctrl.reset()
+        self.dob.reset()
+        self._w_applied[:] = 0.0
+        self._w_applied[2] = self.vehicle.mass * GRAVITY * R[2, 2]
+        self._anchored = True
+
+    def twist_world_to_core(self, xi_world: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """[v (W); omega (W)] -> [v (W); R_d^T omega] (the paper's Omega_c in the desired frame)."""
+        out = np.empty(6) if out is None else out
+        out[:3] = xi_world[:3]
+        out[3:] = self.desired.R_d.T @ xi_world[3:]
+        return out
+
+    # -- one period --------------------------------------------------------------------------------
+    def step(self, p, v, R, omega, xi_c, engaged: bool = True) -> CoreOutput:
+        d, o = self.diag, self.out
+        s = float(p.sum() + v.sum() + R.sum() + omega.sum() + xi_c.sum())
+        if not math.isfinite(s):
+            return self._reject()
+        d.input_ok = True
+        if not self._anchored or (engaged and not self._engaged_prev):
+            self.reset(p, R)
+        self._engaged_prev = d.engaged = bool(engaged)
+        if engaged:
+            self._xi_c[:] = xi_c
+        else:
+            self._xi_c[:] = 0.0
+        xi_c = self._xi_c
+        ds, prm = self.desired, self.params
+
+        # stage 1: interaction filter (eq. 13-21)
+        if prm.interaction_filter_enabled:
+            r1 = self.inter.solve(xi_c, p, v, R, omega, ds.p_d, ds.R_d)
+            xi_1 = r1.xi
+            d.interaction_active, d.interaction_feasible, d.interaction_status = r1.active, r1.feasible, r1.status
+            d.slack[:] = r1.slack
+        else:
+            xi_1 = xi_c
+            d.interaction_active, d.interaction_feasible, d.interaction_status = False, True, "disabled"
+            d.slack[:] = 0.0
+
+        # controller at the current desired state: w0, G (eq. 2) and A_i, b_i (eq. 4)
+        w, w0, G = self.ctrl.compute(p, v, R, omega, ds.p_d, ds.v_d, ds.R_d, ds.Om_d, ds.dv_d, ds.dOm_d)
+        d.e_p[:] = self.ctrl.e_p
+        d.e_R[:] = self.ctrl.e_R
+        Bp = self.alloc.B_pinv_rotors
+        np.matmul(Bp, G, out=self.A)
+        np.matmul(Bp, w0, out=self.b)
+        np.matmul(Bp, w, out=self.T)  # T_i = A_i dxi_e + b_i
+
+        # stage 2: saturation filter (eq. 22-28)
+        sp = prm.saturation
+        nominal_jerk(xi_1, ds.xi_d, ds.dxi_d, sp.T_c1, sp.T_c2, out=self.jerk_nom)
+        if prm.saturation_filter_enabled:
+            np.divide(ds.dxi_d, -sp.T_c2, out=self._fallback_jerk)  # fallback: desired accel -> 0
+            r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self.vehicle.T_max, self._fallback_jerk)
+            jerk_2 = r2.jerk
+            d.saturation_active, d.saturation_feasible, d.saturation_status = r2.active, r2.feasible, r2.status
+        else:
+            jerk_2 = self.jerk_nom
+            d.saturation_active, d.saturation_feasible, d.saturation_status = False, True, "disabled"
+
+        # feedback (eq. 29-31), computed before the desired state moves
+        fb = self.fb.compute(G, R, xi_1, xi_c, jerk_2, self.jerk_nom)
+        self.dob.update(v, R, omega, self._w_applied, self.dt) if prm.feedback == "dob" else None
+        if not engaged or prm.feedback == "none":
+            o.feedback_body[:] = 0.0
+            o.feedback_world[:] = 0.0
+        elif prm.feedback == "filter":
+            o.feedback_body[:] = fb.total_body
+            o.feedback_world[:] = fb.total_world
+        else:
+            o.feedback_body[:] = self.dob.feedback_body
+            o.feedback_world[:] = self.dob.feedback_world
+
+        # integrate the desired state, then command w = w0 + G dxi_d (eq. 2) and allocate (eq. 3)
+        ds.step(jerk_2, self.dt)
+        np.matmul(G, ds.dxi_d, out=self._w_cmd)
+        self._w_cmd += w0
+        self.ctrl.integrate(self.dt)
+        planar = self.alloc.B_pinv @ self._w_cmd
+        Tc, Ts = planar[0::2], planar[1::2]
+        thrust = np.sqrt(Tc * Tc + Ts * Ts)
+        d.thrust_margin = float(self.vehicle.T_max - thrust.max())
+        if not math.isfinite(d.thrust_margin):
+            return self._reject()
+        if prm.clip_thrust:
+            np.clip(thrust, self.vehicle.T_min, self.vehicle.T_max, out=thrust)
+        o.thrust[:] = thrust
+        o.tilt[:] = np.arctan2(Ts, Tc)
+        o.wrench_body[:] = self._w_cmd
+        self._w_applied[:] = self._w_cmd
+        return o
+
+    def _reject(self) -> CoreOutput:
+        """Non-finite input or output: repeat the last actuator command, zero feedback, flag it."""
+        o = self.out
+        self.diag.input_ok = False
+        o.feedback_body[:] = 0.0
+        o.feedback_world[:] = 0.0
+        self.fb.out.zero()
+        return o

@@ -1,0 +1,53 @@
+"""Desired-state integration on SE(3) from the filtered jerk (paper V.A: discrete-time, step dt).
+
+State: T_d = (p_d in W, R_d = R_world_desired), xi_d = [v_d (W); Om_d (desired body frame)] and
+dxi_d = [dv_d; dOm_d]. One step (semi-implicit Euler, the newest derivative drives the next level):
+
+    dxi_d += dt jerk;   xi_d += dt dxi_d;   p_d += dt v_d;   R_d <- R_d exp(dt Om_d^)
+
+``reset`` anchors T_d at the measured pose with zero twist and acceleration (fresh engage).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from teleop.lie import exp_so3
+
+
+class DesiredState:
+    def __init__(self):
+        self.p_d = np.zeros(3)
+        self.R_d = np.eye(3)
+        self.xi_d = np.zeros(6)  # [v_d; Om_d]
+        self.dxi_d = np.zeros(6)  # [dv_d; dOm_d]
+
+    @property
+    def v_d(self) -> np.ndarray:
+        return self.xi_d[:3]
+
+    @property
+    def Om_d(self) -> np.ndarray:
+        return self.xi_d[3:]
+
+    @property
+    def dv_d(self) -> np.ndarray:
+        return self.dxi_d[:3]
+
+    @property
+    def dOm_d(self) -> np.ndarray:
+        return self.dxi_d[3:]
+
+    def reset(self, p: np.ndarray, R: np.ndarray) -> None:
+        """Anchor at the measured pose (re-orthonormalised), zero twist and acceleration."""
+        self.p_d[:] = p
+        U, _, Vt = np.linalg.svd(R)
+        self.R_d[:] = U @ Vt
+        self.xi_d[:] = 0.0
+        self.dxi_d[:] = 0.0
+
+    def step(self, jerk: np.ndarray, dt: float) -> None:
+        self.dxi_d += dt * jerk
+        self.xi_d += dt * self.dxi_d
+        self.p_d += dt * self.xi_d[:3]
+        self.R_d[:] = self.R_d @ exp_so3(dt * self.xi_d[3:])

@@ -1,0 +1,183 @@
+"""Saturation filter (eq. 22-28): jerk CBF-QP keeping every rotor's planar thrust ||T_i|| <= T_max.
+
+Nominal acceleration/jerk (eq. 22-23): dxi_nom = (xi_1* - xi_e) / T_c1, jerk_nom = (dxi_nom - dxi_e) / T_c2.
+Per rotor h_i = T_max^2 - ||T_i||^2 (eq. 24), dT_i = A_i jerk (eq. 25), and eq. (27):
+
+    2 T_i^T A_i jerk <= alpha_T h_i - gamma_T / h_i.
+
+At or over the limit (h_i <= h_floor) h_i is replaced by h_floor > 0, so the right-hand side stays
+finite and negative: the constraint then demands a strict decrease of ||T_i||, never an increase
+(the raw gamma/h term would flip sign at h < 0 and blow up at h = 0).
+
+Discrete-time guard (our addition, ``guard_cuts = 0`` gives the paper's filter verbatim): with
+T_c1 = T_c2 = Delta T one period of jerk moves T_i by dt A_i jerk, which can be large and orthogonal to
+T_i, so the linearised eq. (27) alone misses the second-order term. The guard enforces the discrete CBF
+||T_i + dt A_i jerk||^2 <= ||T_i||^2 + alpha_T dt h_i (a disk of radius r_i) by cutting planes: after a
+solve, every rotor whose predicted thrust leaves its disk gets the tangent halfspace
+n^T (T_i + dt A_i jerk) <= r_i at the predicted direction n, and the QP is solved again (at most
+``guard_cuts`` rounds). The cuts are outer approximations, so the result converges to the disk from
+outside; the residual is reported in ``guard_violation``.
+
+Solvers: ``"fast"`` (default) returns jerk_nom when it already satisfies every constraint (then it is
+the exact minimiser) and otherwise calls DAQP directly on the prebuilt buffers; any qpsolvers name
+(``"clarabel"``...) solves the same QP through qpsolvers. If the QP is infeasible or the solver fails the
+result is flagged (``feasible = False``) and ``jerk`` is the caller's fallback (default: zero jerk,
+i.e. keep the current desired acceleration); it is always finite and nothing raises.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.config import doc
+
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class SaturationFilterParams:
+    alpha_T: float = field(default=20.0, metadata=doc("thrust CBF rate alpha_T [1/s]"))
+    gamma_T: float = field(default=1.0, metadata=doc("thrust CBF barrier term gamma_T [N^4/s]"))
+    h_floor: float = field(default=0.05, metadata=doc("floor on h_i = T_max^2 - ||T_i||^2 [N^2]"))
+    W_s: Vec6 = field(default=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0), metadata=doc("diag of W_s (jerk deviation)"))
+    T_c1: float = field(default=0.005, metadata=doc("nominal-acceleration time constant T_c1 [s]"))
+    T_c2: float = field(default=0.005, metadata=doc("nominal-jerk time constant T_c2 [s]"))
+    dt: float = field(default=0.005, metadata=doc("control period for the discrete-time guard [s]"))
+    guard_cuts: int = field(default=4, metadata=doc("cutting-plane rounds of the discrete guard (0: off)"))
+    solver: str = field(default="fast", metadata=doc('"fast" (check + DAQP) or a qpsolvers solver name'))
+
+    def __post_init__(self) -> None:
+        if self.h_floor <= 0 or self.T_c1 <= 0 or self.T_c2 <= 0 or min(self.W_s) <= 0:
+            raise ValueError("h_floor, T_c1, T_c2 and W_s must be positive")
+        if self.alpha_T < 0 or self.gamma_T < 0:
+            raise ValueError("alpha_T and gamma_T must be >= 0")
+
+
+@dataclass
+class SaturationResult:
+    jerk: np.ndarray  # jerk_2* (6,)
+    active: bool = False  # some thrust constraint modified the nominal jerk
+    feasible: bool = True  # False: QP infeasible / solver error, jerk = fallback
+    status: str = "ok"
+    guard_violation: float = 0.0  # max_i ||T_i + dt A_i jerk|| - r_i after the last round [N]
+    n_constraints: int = 0  # rows of the last QP (n_r paper rows + guard cuts)
+
+
+def nominal_jerk(xi_1, xi_e, dxi_e, T_c1: float, T_c2: float, out=None) -> np.ndarray:
+    """jerk_nom = ((xi_1* - xi_e) / T_c1 - dxi_e) / T_c2 (eq. 22-23)."""
+    out = np.empty(6) if out is None else out
+    np.subtract(xi_1, xi_e, out=out)
+    out /= T_c1
+    out -= dxi_e
+    out /= T_c2
+    return out
+
+
+class SaturationFilter:
+    def __init__(self, params: SaturationFilterParams | None = None, n_rotors: int = 6):
+        self.params = p = params or SaturationFilterParams()
+        self.n = n_rotors
+        m_max = n_rotors * (1 + p.guard_cuts)
+        self.Ws = np.array(p.W_s, dtype=float)
+        self.H = np.diag(self.Ws)
+        self.C_all = np.zeros((m_max, 6))  # rows 0..n-1: c_i = 2 A_i^T T_i (eq. 27); then guard cuts
+        self.d_all = np.zeros(m_max)
+        self.C = self.C_all[:n_rotors]
+        self.d = self.d_all[:n_rotors]
+        self.h = np.zeros(n_rotors)
+        self.r = np.zeros(n_rotors)  # discrete-guard radii
+        self.f = np.zeros(6)
+        self.jerk = np.zeros(6)
+        self._Tn = np.zeros((n_rotors, 2))
+        self._blower = np.full(m_max, -1e30)
+        self._sense = np.zeros(m_max, dtype=np.int32)
+        self.result = SaturationResult(self.jerk)
+        if p.solver != "fast":
+            import qpsolvers
+
+            if p.solver not in qpsolvers.available_solvers:
+                raise ValueError(f"QP solver {p.solver!r} not available: {qpsolvers.available_solvers}")
+
+    def constraints(self, A: np.ndarray, T: np.ndarray, T_max) -> tuple[np.ndarray, np.ndarray]:
+        """(C, d) with C jerk <= d the rows of eq. (27), h floored at h_floor (views into buffers)."""
+        p = self.params
+        np.einsum("ik,ikj->ij", T, A, out=self.C)
+        self.C *= 2.0
+        TT = np.einsum("ik,ik->i", T, T)
+        h_raw = np.square(T_max) - TT
+        np.maximum(h_raw, p.h_floor, out=self.h)
+        np.subtract(p.alpha_T * self.h, p.gamma_T / self.h, out=self.d)
+        np.sqrt(np.maximum(TT + min(p.alpha_T * p.dt, 1.0) * h_raw, 0.0), out=self.r)
+        return self.C, self.d
+
+    def predicted(self, A, T, jerk) -> np.ndarray:
+        """T_i + dt A_i jerk, (n_r, 2)."""
+        np.matmul(A, jerk, out=self._Tn)
+        self._Tn *= self.params.dt
+        self._Tn += T
+        return self._Tn
+
+    def _qp(self, m: int):
+        C, d = self.C_all[:m], self.d_all[:m]
+        if self.params.solver == "fast":
+            import daqp
+
+            x, _, flag, _ = daqp.solve(self.H, self.f, C, d, self._blower[:m], self._sense[:m])
+            return (x, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
+        import qpsolvers
+
+        return qpsolvers.solve_qp(self.H, self.f, C, d, solver=self.params.solver), "ok"
+
+    def _add_cuts(self, A, T, jerk, m: int) -> tuple[int, float]:
+        """Append tangent cuts for rotors predicted outside their disk; returns (rows, max violation)."""
+        Tn = self.predicted(A, T, jerk)
+        norms = np.sqrt(np.einsum("ik,ik->i", Tn, Tn))
+        excess = norms - self.r
+        worst = float(excess.max())
+        if m + self.n > self.C_all.shape[0]:
+            return m, worst
+        for i in np.flatnonzero(excess > 1e-9 * (1.0 + self.r)):
+            nvec = Tn[i] / norms[i]
+            self.C_all[m] = self.params.dt * (nvec @ A[i])  # n^T (T_i + dt A_i j) <= r_i
+            self.d_all[m] = self.r[i] - nvec @ T[i]
+            m += 1
+        return m, worst
+
+    def solve(self, jerk_nom, A, T, T_max, jerk_fallback=None) -> SaturationResult:
+        self.constraints(A, T, T_max)
+        p, r = self.params, self.result
+        r.status = "ok"
+        np.multiply(-self.Ws, jerk_nom, out=self.f)
+        m = self.n
+        x = jerk_nom
+        for rnd in range(p.guard_cuts + 1):
+            m_prev = m
+            if rnd > 0 or np.any(self.C @ x > self.d):
+                try:
+                    x, r.status = self._qp(m)
+                except Exception as exc:  # a failed solve is data, not an exception in the loop
+                    x, r.status = None, f"error: {type(exc).__name__}"
+                if x is None or not np.all(np.isfinite(x)):
+                    return self._fail(jerk_fallback, m)
+            if p.guard_cuts == 0:
+                r.guard_violation = 0.0
+                break
+            m, r.guard_violation = self._add_cuts(A, T, x, m)
+            if m == m_prev:
+                break
+        self.jerk[:] = x
+        r.feasible, r.n_constraints = True, m
+        r.active = bool(np.any(np.abs(self.jerk - jerk_nom) > 1e-9 * (1.0 + np.abs(jerk_nom))))
+        return r
+
+    def _fail(self, jerk_fallback, m: int) -> SaturationResult:
+        r = self.result
+        if r.status == "ok":
+            r.status = "infeasible or solver failed"
+        self.jerk[:] = 0.0 if jerk_fallback is None else jerk_fallback
+        if not np.all(np.isfinite(self.jerk)):
+            self.jerk[:] = 0.0
+        r.active, r.feasible, r.n_constraints = True, False, m
+        return r

@@ -1,0 +1,106 @@
+"""Leader-arm rigid-body model (paper eq. 7) from the URDF, evaluated with pinocchio.
+
+M(q), C(q, dq), g(q) and J_ee(q) come straight from pinocchio's algorithms (crba,
+computeCoriolisMatrix, computeGeneralizedGravity, getFrameJacobian in LOCAL_WORLD_ALIGNED);
+nothing is re-derived by hand. The same model (with the same armature) is used by the simulated
+arm in ``sim_backend.master_arm_sim``, so "model" and "plant" differ only by friction and noise.
+
+Frames: the arm base frame is the *operator frame* O (x forward, y left, z up as the arm is
+mounted). The end-effector frame is the URDF frame ``handle`` (B2 in the paper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from teleop.config import doc
+
+DEFAULT_URDF = Path(__file__).with_name("models") / "factr_leader_7dof.urdf"
+EE_FRAME = "handle"
+
+
+@dataclass(frozen=True)
+class ArmModelParams:
+    """Which URDF, and what the URDF does not say (reflected rotor inertia, neutral posture)."""
+
+    urdf: str = field(default="", metadata=doc("leader-arm URDF path; empty = the packaged FACTR 7-DoF model"))
+    ee_frame: str = field(default=EE_FRAME, metadata=doc("end-effector (handle) frame name in the URDF"))
+    armature: tuple[float, ...] = field(
+        default=(2e-3, 2e-3, 1.5e-3, 1.5e-3, 1e-3, 1e-3, 1e-3),
+        metadata=doc("reflected rotor inertia per joint (Dynamixel-class gearbox) [kg m^2]"),
+    )
+    q_neutral: tuple[float, ...] = field(
+        default=(0.0, 0.7, 0.0, -1.8, 0.0, 1.1, 0.0),
+        metadata=doc("neutral / comfortable posture: handle ~0.63 m up, upright, well away from limits [rad]"),
+    )
+
+
+def load_pin_model(params: ArmModelParams | None = None) -> pin.Model:
+    """Pinocchio model of the leader arm with the configured armature."""
+    params = params or ArmModelParams()
+    model = pin.buildModelFromUrdf(str(params.urdf or DEFAULT_URDF))
+    if len(params.armature) != model.nv or len(params.q_neutral) != model.nq:
+        raise ValueError(f"armature/q_neutral must have {model.nv} entries")
+    model.armature[:] = np.asarray(params.armature)
+    return model
+
+
+class ArmModel:
+    """Dynamics/kinematics evaluator with preallocated outputs (refreshed by ``update``)."""
+
+    def __init__(self, params: ArmModelParams | None = None, model: pin.Model | None = None) -> None:
+        self.params = params or ArmModelParams()
+        self.model = model if model is not None else load_pin_model(self.params)
+        self.data = self.model.createData()
+        self.nv = self.model.nv
+        self.ee_id = self.model.getFrameId(self.params.ee_frame)
+        if self.ee_id >= len(self.model.frames):
+            raise ValueError(f"frame {self.params.ee_frame!r} not in the URDF")
+        self.q_lower = self.model.lowerPositionLimit.copy()
+        self.q_upper = self.model.upperPositionLimit.copy()
+        self.tau_max = self.model.effortLimit.copy()
+        self.q_neutral = np.asarray(self.params.q_neutral, dtype=float)
+        n = self.nv
+        self.M = np.zeros((n, n))  # inertia matrix M(q) (eq. 7)
+        self.C = np.zeros((n, n))  # Coriolis matrix C(q, dq), Christoffel factorisation (eq. 7)
+        self.g = np.zeros(n)  # generalised gravity g(q) (eq. 7)
+        self.J = np.zeros((6, n))  # J_ee(q), LOCAL_WORLD_ALIGNED: [v; omega] of the handle in O
+        self.p_ee = np.zeros(3)  # handle position in O [m]
+        self.R_ee = np.eye(3)  # handle orientation, O <- B2
+
+    def update(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """Refresh M, C, g, J and the handle pose at (q, dq)."""
+        m, d = self.model, self.data
+        self.M[:] = pin.crba(m, d, q)  # the Python binding returns the full symmetric M
+        self.C[:] = pin.computeCoriolisMatrix(m, d, q, dq)
+        self.g[:] = pin.computeGeneralizedGravity(m, d, q)
+        self._kinematics(q)
+
+    def update_kinematics(self, q: np.ndarray) -> None:
+        """Refresh only J and the handle pose at q (for IK)."""
+        pin.computeJointJacobians(self.model, self.data, q)  # also runs forward kinematics
+        self._kinematics(q, jacobians_done=True)
+
+    def _kinematics(self, q: np.ndarray, jacobians_done: bool = False) -> None:
+        m, d = self.model, self.data
+        if not jacobians_done:
+            pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacement(m, d, self.ee_id)
+        self.J[:] = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        oMf = d.oMf[self.ee_id]
+        self.p_ee[:] = oMf.translation
+        self.R_ee[:] = oMf.rotation
+
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Handle pose (p [m], R) in O at q (copies; not for the 1 kHz path)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        oMf = self.data.oMf[self.ee_id]
+        return oMf.translation.copy(), oMf.rotation.copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """g(q) (eq. 7), a view into pinocchio's data."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q)

@@ -1,0 +1,223 @@
+"""Master station core (paper Section III): one ``step`` per device period, preallocated buffers.
+
+Pipeline per step (all in the operator frame O = arm base, except xi_c which is in W):
+  measured (q, dq, tau) -> model M, C, g, J -> momentum observer (eq. 8) -> w_ext_hat
+  latest feedback (age-checked, ramped, clamped, W -> O) -> w_filt
+  admittance (eq. 9) <- w_ext_hat + w_filt -> (p_d, R_d)
+  DLS IK + null space (warm-started) -> q_des -> joint PD + gravity -> tau (within limits)
+  e_ee = [p_d - p_0; e_R] -> deadband map (eq. 10) + mode gate + O -> W -> xi_c
+
+Engagement states: HOMING -> IDLE <-> ENGAGED, FAULT.
+  HOMING: the desired pose is rate-limited back to neutral (operator wrench ignored); the core
+          starts here, re-anchored at the measured pose, so power-up never yanks the arm.
+  IDLE:   the handle is compliant (admittance active, no feedback) but xi_c = 0.
+  ENGAGED: xi_c from eq. 10; entered only on request with the *measured* handle within the
+          neutral tolerance (otherwise ``engage_blocked``). Disengaging is the clutch.
+  FAULT:  device unhealthy or non-finite state: zero torque, zero twist, until it is healthy again
+          (then HOMING).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from teleop.config import doc, load
+from teleop.protocols import JointState
+
+from .admittance import Admittance, AdmittanceParams
+from .arm_model import ArmModel, ArmModelParams, load_pin_model
+from .command import CommandMap, CommandParams, rotation_from_rpy_deg
+from .feedback_intake import FeedbackIntake, FeedbackParams
+from .ik import DlsIK, IKParams
+from .joint_control import JointControlParams, JointPD
+from .observer import MomentumObserver, ObserverParams
+
+HOMING, IDLE, ENGAGED, FAULT = "homing", "idle", "engaged", "fault"
+
+
+@dataclass(frozen=True)
+class EngageParams:
+    pos_tol: float = field(default=0.02, metadata=doc("engage only with the handle this close to p_0 [m]"))
+    angle_tol: float = field(default=0.1, metadata=doc("... and this close to R_0 [rad]"))
+    homing_speed: float = field(default=0.10, metadata=doc("homing speed of the desired position [m/s]"))
+    homing_rate: float = field(default=0.5, metadata=doc("homing rate of the desired orientation [rad/s]"))
+
+
+@dataclass(frozen=True)
+class MasterCoreParams:
+    dt: float = field(default=0.001, metadata=doc("device period [s] (1 kHz)"))
+    operator_to_world_rpy_deg: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("R_WO as roll, pitch, yaw: operator frame O -> world W [deg]")
+    )
+    arm: ArmModelParams = field(default_factory=ArmModelParams)
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    admittance: AdmittanceParams = field(default_factory=AdmittanceParams)
+    ik: IKParams = field(default_factory=IKParams)
+    joint: JointControlParams = field(default_factory=JointControlParams)
+    command: CommandParams = field(default_factory=CommandParams)
+    feedback: FeedbackParams = field(default_factory=FeedbackParams)
+    engage: EngageParams = field(default_factory=EngageParams)
+
+    @classmethod
+    def load(cls, path=None, overrides=()) -> MasterCoreParams:
+        return load(cls, path, overrides)
+
+
+@dataclass
+class MasterOutput:
+    """Result of one step; the arrays are the core's live buffers (copy to keep)."""
+
+    tau: np.ndarray  # joint torque command [N m]
+    xi_c: np.ndarray  # gated twist [v_world; omega_world] (eq. 10)
+    w_ext_hat: np.ndarray  # estimated operator wrench at the handle, O (eq. 8)
+    w_feedback: np.ndarray  # w_filt as applied, O
+    e_ee: np.ndarray  # [p_d - p_0; e_R] (eq. 10)
+    q_des: np.ndarray  # IK solution [rad]
+    p_ee: np.ndarray  # measured handle position, O [m]
+    state: str = HOMING
+    mode: str = "position"
+    engage_blocked: bool = False  # last engage request refused (handle not at neutral / not idle)
+    feedback_scale: float = 0.0  # staleness ramp in [0, 1]
+
+
+class MasterCore:
+    def __init__(self, params: MasterCoreParams | None = None) -> None:
+        self.params = pr = params or MasterCoreParams()
+        model = load_pin_model(pr.arm)
+        self.dyn = ArmModel(pr.arm, model)  # at the measured state
+        self.kin = ArmModel(pr.arm, model)  # for the IK (own pinocchio data)
+        self.dt = pr.dt
+        p0, R0 = self.kin.fk(self.kin.q_neutral)
+        self.R_WO = rotation_from_rpy_deg(pr.operator_to_world_rpy_deg)
+        self.observer = MomentumObserver(self.dyn, pr.observer, pr.dt)
+        self.admittance = Admittance(pr.admittance, p0, R0)
+        self.ik = DlsIK(self.kin, pr.ik)
+        ob = pr.observer
+        self.joint = JointPD(
+            pr.joint, self.dyn.tau_max, ob.friction_viscous, ob.friction_coulomb, ob.friction_eps
+        )
+        self.command = CommandMap(pr.command, self.R_WO, R0)
+        self.feedback = FeedbackIntake(pr.feedback, self.R_WO, pr.dt)
+        n = self.dyn.nv
+        self._w = np.zeros(6)
+        self._q_des_prev = np.zeros(n)
+        self._dq_des = np.zeros(n)
+        self._started = False
+        self.out = MasterOutput(
+            tau=self.joint.tau, xi_c=self.command.xi_c, w_ext_hat=self.observer.w_ext,
+            w_feedback=self.feedback.w_O, e_ee=np.zeros(6), q_des=self.ik.q, p_ee=self.dyn.p_ee,
+            mode=self.command.mode,
+        )
+
+    # ---- run-time inputs -------------------------------------------------------------------
+    def set_mode(self, mode: str) -> None:
+        self.command.set_mode(mode)
+        self.out.mode = mode
+
+    def home(self) -> None:
+        if self.out.state != FAULT:
+            self.out.state = HOMING
+
+    def near_neutral(self) -> bool:
+        a, e = self.admittance, self.params.engage
+        dp = self.dyn.p_ee - a.p0
+        ang = float(np.linalg.norm(pin.log3(a.R0.T @ self.dyn.R_ee)))
+        return float(np.sqrt(dp @ dp)) <= e.pos_tol and ang <= e.angle_tol
+
+    def _request(self, engage: bool | None) -> None:
+        out = self.out
+        if engage is None:
+            return
+        if engage and out.state != ENGAGED:
+            ok = out.state == IDLE and self.near_neutral()
+            out.engage_blocked = not ok
+            if ok:
+                out.state = ENGAGED
+        elif not engage:
+            out.engage_blocked = False
+            if out.state == ENGAGED:
+                out.state = IDLE
+
+    # ---- the 1 kHz step ----------------------------------------------------------------------
+    def step(
+        self,
+        js: JointState,
+        feedback_world: np.ndarray | None = None,
+        feedback_age: float = 0.0,
+        engage: bool | None = None,
+        mode: str | None = None,
+    ) -> MasterOutput:
+        """One device period. ``engage``: True/False request (None = unchanged); ``mode``: switch."""
+        out = self.out
+        if mode is not None and mode != self.command.mode:
+            self.set_mode(mode)
+        if not js.healthy or not (np.all(np.isfinite(js.q)) and np.all(np.isfinite(js.dq))):
+            return self._fault()
+        if out.state == FAULT or not self._started:
+            self._restart(js.q)
+        self.dyn.update(js.q, js.dq)
+        w_ext = self.observer.update(js.dq, js.tau)
+        w_fb = self.feedback.update(feedback_world, feedback_age)
+        out.feedback_scale = self.feedback.scale
+        self._request(engage)
+        if out.state == HOMING:
+            self._homing_step()
+        else:
+            if out.state == ENGAGED:  # w_ext_hat + w_filt (eq. 9); no haptics while idle
+                np.add(w_ext, w_fb, out=self._w)
+            else:
+                self._w[:] = w_ext
+            self.admittance.step(self._w, self.dt)
+        a = self.admittance
+        for _ in range(self.params.ik.iters_per_step):
+            self.ik.iterate(a.p_d, a.R_d)
+        np.subtract(self.ik.q, self._q_des_prev, out=self._dq_des)
+        self._dq_des /= self.dt
+        self._q_des_prev[:] = self.ik.q
+        self.joint.compute(js.q, js.dq, self.ik.q, self._dq_des, self.dyn.g, self.observer.r)
+        a.deviation(out.e_ee)
+        if out.state == ENGAGED:
+            self.command.map(out.e_ee)
+        else:
+            self.command.zero()
+        return out
+
+    def _restart(self, q: np.ndarray) -> None:
+        """Re-anchor everything at the measured configuration and start homing."""
+        p, R = self.kin.fk(q)
+        self.admittance.reset(p, R)
+        self.ik.reset(q)
+        self._q_des_prev[:] = self.ik.q
+        self.observer.reset()
+        self.feedback.reset()
+        self.out.state = HOMING
+        self.out.engage_blocked = False
+        self._started = True
+
+    def _homing_step(self) -> None:
+        a, e, dt = self.admittance, self.params.engage, self.dt
+        dp = a.p0 - a.p_d
+        n = float(np.sqrt(dp @ dp))
+        step = e.homing_speed * dt
+        a.p_d += dp if n <= step else dp * (step / n)
+        rv = pin.log3(a.R_d.T @ a.R0)
+        ang = float(np.linalg.norm(rv))
+        rstep = e.homing_rate * dt
+        a.R_d[:] = a.R_d @ pin.exp3(rv if ang <= rstep else rv * (rstep / ang))
+        a.v_d[:] = 0.0
+        a.om_d[:] = 0.0
+        if n <= step and ang <= rstep:
+            a.reset()
+            if self.near_neutral():
+                self.out.state = IDLE
+
+    def _fault(self) -> MasterOutput:
+        out = self.out
+        out.state = FAULT
+        self.joint.tau[:] = 0.0
+        self.command.zero()
+        self.feedback.reset()
+        return out

@@ -1,0 +1,76 @@
+"""Feedback intake: the latest w_filt from the aerial station, age-checked, ramped, clamped (DESIGN 6).
+
+- A sample is ``(w_world, age)``: the newest feedback wrench [f; tau] in W and how old it is [s].
+  ``None`` means "nothing new": the stored sample keeps ageing by the period.
+- Non-finite (or wrongly shaped) samples are rejected, counted, and treated as missing.
+- Age <= timeout: full value. Age > timeout: scaled by 1 - (age - timeout) / ramp_time, reaching
+  zero after ``ramp_time`` and staying there (never keeps pushing the last value).
+- The force and torque norms are clamped to what the hand may feel (direction kept), and the
+  result is rotated into the operator frame: w_O = blockdiag(R_WO^T, R_WO^T) w_world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.config import doc
+
+from .linalg import clamp_norm
+
+
+@dataclass(frozen=True)
+class FeedbackParams:
+    timeout: float = field(default=0.1, metadata=doc("feedback older than this starts ramping to zero [s]"))
+    ramp_time: float = field(default=0.2, metadata=doc("time from full feedback to zero once stale [s]"))
+    force_max: float = field(default=8.0, metadata=doc("max feedback force the hand may feel [N]"))
+    torque_max: float = field(default=0.6, metadata=doc("max feedback torque the hand may feel [N m]"))
+    gain: float = field(default=1.0, metadata=doc("overall feedback scale (0 disables haptics) [-]"))
+
+
+class FeedbackIntake:
+    def __init__(self, params: FeedbackParams, R_world_operator: np.ndarray, dt: float) -> None:
+        self.params = params
+        self.R_OW = np.array(R_world_operator, dtype=float).T
+        self.dt = float(dt)
+        self.w_world = np.zeros(6)  # last accepted sample, W
+        self.age = np.inf  # its age [s]
+        self.scale = 0.0  # current staleness scale in [0, 1]
+        self.rejected = 0  # count of non-finite / malformed samples
+        self.w_O = np.zeros(6)  # output: w_filt in O, ramped and clamped [N, N m]
+        self._tmp = np.zeros(6)
+
+    def reset(self) -> None:
+        self.w_world[:] = 0.0
+        self.age = np.inf
+        self.w_O[:] = 0.0
+
+    def update(self, w_world: np.ndarray | None, age: float = 0.0) -> np.ndarray:
+        """Take the newest sample (or None) and return w_filt in O (a live buffer)."""
+        accepted = False
+        if w_world is not None:
+            w = np.asarray(w_world, dtype=float)
+            if w.shape == (6,) and np.all(np.isfinite(w)) and np.isfinite(age) and age >= 0.0:
+                self.w_world[:] = w
+                self.age = float(age)
+                accepted = True
+            else:
+                self.rejected += 1
+        if not accepted:
+            self.age += self.dt
+        pr = self.params
+        over = self.age - pr.timeout
+        if over <= 0.0:
+            self.scale = 1.0
+        elif pr.ramp_time > 0.0:
+            self.scale = max(0.0, 1.0 - over / pr.ramp_time)
+        else:
+            self.scale = 0.0
+        tmp = self._tmp
+        np.multiply(self.w_world, self.scale * pr.gain, out=tmp)
+        clamp_norm(tmp[:3], pr.force_max)
+        clamp_norm(tmp[3:], pr.torque_max)
+        np.dot(self.R_OW, tmp[:3], out=self.w_O[:3])
+        np.dot(self.R_OW, tmp[3:], out=self.w_O[3:])
+        return self.w_O

@@ -1,0 +1,89 @@
+"""Low-level joint controller: PD on the IK solution + model gravity compensation, torque-limited.
+
+    tau = g(q) + tau_f_ff(dq_des) + K_p (q_des - q) + K_d (dq_des - dq) - k_c r,  |tau_i| <= tau_max_i
+
+The last term cancels the observer residual r ~ J^T w_ext (a disturbance-observer feed-forward):
+the operator's push is then carried by the *admittance* (eq. 9), not by the PD's own compliance, so
+the handle sits at p_d instead of lagging it by J K_p^-1 J^T f. The observer itself is unaffected
+(it subtracts the applied torque), and at frequencies above K_E the PD alone holds the arm.
+
+K_p, K_d are chosen per joint against the reflected inertia (armature + link): at 1 kHz the
+closed joint loop must stay well below the Nyquist rate; defaults give ~15-25 Hz joint bandwidth
+on the shoulder and a stiff-enough wrist for the handle to track the admittance reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.config import doc
+
+
+@dataclass(frozen=True)
+class JointControlParams:
+    kp: tuple[float, ...] = field(
+        default=(60.0, 60.0, 40.0, 40.0, 15.0, 15.0, 10.0), metadata=doc("K_p per joint [N m/rad]")
+    )
+    kd: tuple[float, ...] = field(
+        default=(1.2, 1.2, 0.8, 0.8, 0.25, 0.25, 0.15), metadata=doc("K_d per joint [N m s/rad]")
+    )
+    friction_ff: float = field(
+        default=1.0, metadata=doc("fraction of the observer's nominal friction fed forward on dq_des [-]")
+    )
+    ext_comp: float = field(
+        default=1.0,
+        metadata=doc("fraction of the observer residual r cancelled in tau (disturbance-observer feed-forward) [-]"),
+    )
+    tau_scale: float = field(
+        default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]")
+    )
+
+
+class JointPD:
+    """Torque law above, with preallocated output."""
+
+    def __init__(
+        self,
+        params: JointControlParams,
+        tau_max: np.ndarray,
+        friction_viscous: np.ndarray | None = None,
+        friction_coulomb: np.ndarray | None = None,
+        friction_eps: float = 0.02,
+    ) -> None:
+        n = len(tau_max)
+        self.params = params
+        self.kp = np.asarray(params.kp, dtype=float)
+        self.kd = np.asarray(params.kd, dtype=float)
+        self.tau_max = params.tau_scale * np.asarray(tau_max, dtype=float)
+        self.b = params.friction_ff * (np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous))
+        self.fc = params.friction_ff * (np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb))
+        self.eps = friction_eps
+        self.tau = np.zeros(n)  # commanded joint torque tau^[jnt] [N m]
+        self.saturated = np.zeros(n, dtype=bool)
+
+    def compute(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        q_des: np.ndarray,
+        dq_des: np.ndarray,
+        g: np.ndarray,
+        r: np.ndarray | None = None,
+    ) -> np.ndarray:
+        tau = self.tau
+        np.subtract(q_des, q, out=tau)
+        tau *= self.kp
+        tau += self.kd * (dq_des - dq)
+        tau += g
+        tau += self.b * dq_des + self.fc * np.tanh(dq_des / self.eps)
+        if r is not None and self.params.ext_comp != 0.0:
+            tau -= self.params.ext_comp * r
+        np.greater(np.abs(tau), self.tau_max, out=self.saturated)
+        np.clip(tau, -self.tau_max, self.tau_max, out=tau)
+        return tau
+
+    def gravity_only(self, g: np.ndarray) -> np.ndarray:
+        np.clip(g, -self.tau_max, self.tau_max, out=self.tau)
+        return self.tau

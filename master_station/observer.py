@@ -1,0 +1,98 @@
+"""External wrench observer: generalised-momentum residual (paper eq. 8, De Luca et al. 2006).
+
+Continuous form: r = K_E [p(t) - p(0) - int_0^t (tau + C^T dq - g + tau_f + r) ds], p = M(q) dq,
+so that dr/dt = K_E (tau_ext - r): r is a first-order low-pass of the external joint torque.
+
+Discretisation (exact for a piecewise-constant tau_ext over one period dt): with
+y_k = (p_k - p_{k-1}) / dt - (tau + C^T dq - g + tau_f)_k  (a one-step estimate of tau_ext),
+    r_k = a r_{k-1} + (1 - a) y_k,   a = exp(-K_E dt)   (per joint).
+This is unconditionally stable for any K_E dt (the forward-Euler version of eq. 8 diverges for
+K_E dt > 2) and telescopes to eq. 8 as dt -> 0. The momentum difference, not the measured
+acceleration, is what enters, so no dq differentiation noise is amplified beyond one step.
+
+Nominal joint friction tau_f = -b dq - f_c tanh(dq / eps) is added to the model torque (paper eq. 8
+has none): without it, the sim's (and the real arm's) friction shows up as a phantom operator
+wrench whenever the arm moves. At rest tau_f = 0 either way.
+
+Wrench: w_ext_hat = (J_ee^T)^dagger r with a damped pseudo-inverse
+(J^T)^# = (J J^T + lambda^2 I)^-1 J, whose gain is bounded by 1/(2 lambda) near singularities;
+the result is then clamped to a maximum force/torque norm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.config import doc
+
+from .arm_model import ArmModel
+from .linalg import clamp_norm, spd_solve
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    k_e: tuple[float, ...] = field(
+        default=(40.0,) * 7, metadata=doc("K_E, residual bandwidth per joint (eq. 8) [1/s]; 40 -> 25 ms")
+    )
+    friction_viscous: tuple[float, ...] = field(
+        default=(0.02,) * 7, metadata=doc("nominal viscous friction b per joint [N m s/rad]")
+    )
+    friction_coulomb: tuple[float, ...] = field(
+        default=(0.01,) * 7, metadata=doc("nominal Coulomb friction f_c per joint [N m]")
+    )
+    friction_eps: float = field(default=0.02, metadata=doc("tanh regularisation speed of Coulomb friction [rad/s]"))
+    damping: float = field(default=0.01, metadata=doc("lambda of the damped pseudo-inverse of J_ee^T [-]"))
+    force_max: float = field(default=40.0, metadata=doc("clamp on ||f_ext_hat|| [N]"))
+    torque_max: float = field(default=5.0, metadata=doc("clamp on ||tau_ext_hat|| [N m]"))
+
+
+class MomentumObserver:
+    """eq. 8 at a fixed period; ``update`` expects ``model.update(q, dq)`` to have run for this sample."""
+
+    def __init__(self, model: ArmModel, params: ObserverParams, dt: float) -> None:
+        n = model.nv
+        self.model, self.params, self.dt = model, params, float(dt)
+        self.a = np.exp(-np.asarray(params.k_e, dtype=float) * self.dt)  # exp(-K_E dt)
+        self.b = np.asarray(params.friction_viscous, dtype=float)
+        self.fc = np.asarray(params.friction_coulomb, dtype=float)
+        self.r = np.zeros(n)  # residual r ~ tau_ext (eq. 8) [N m]
+        self.w_ext = np.zeros(6)  # w_ext_hat = [f; tau] at the handle, in O [N, N m]
+        self._p_prev = np.zeros(n)  # generalised momentum at the previous sample
+        self._p = np.zeros(n)
+        self._y = np.zeros(n)
+        self._A = np.zeros((6, 6))
+        self._lam2 = params.damping**2 * np.eye(6)
+        self._started = False
+
+    def reset(self) -> None:
+        self.r[:] = 0.0
+        self.w_ext[:] = 0.0
+        self._started = False
+
+    def update(self, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """One period with the applied (clipped) joint torque tau; returns w_ext_hat (a live buffer)."""
+        m = self.model
+        np.dot(m.M, dq, out=self._p)  # p = M(q) dq
+        if not self._started:
+            self._p_prev[:] = self._p
+            self._started = True
+            return self.w_ext
+        y = self._y
+        np.subtract(self._p, self._p_prev, out=y)
+        y /= self.dt
+        y -= tau
+        y -= m.C.T @ dq  # C^T dq (eq. 8)
+        y += m.g
+        y += self.b * dq + self.fc * np.tanh(dq / self.params.friction_eps)  # - tau_f (nominal friction)
+        self.r *= self.a
+        self.r += (1.0 - self.a) * y
+        self._p_prev[:] = self._p
+        J = m.J
+        np.dot(J, J.T, out=self._A)
+        self._A += self._lam2
+        self.w_ext[:] = spd_solve(self._A, J @ self.r)  # (J^T)^# r, damped
+        clamp_norm(self.w_ext[:3], self.params.force_max)
+        clamp_norm(self.w_ext[3:], self.params.torque_max)
+        return self.w_ext

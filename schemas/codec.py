@@ -1,0 +1,158 @@
+"""msgpack codec with strict decoding.
+
+Wire envelope (a msgpack map, exactly these four keys)::
+
+    {"type": "TwistCommand", "ver": [MAJOR, MINOR], "stamp": [seq, t_send_ns, echo_seq,
+     echo_t_send_ns, echo_t_recv_ns, echo_hold_ns], "body": {field: value, ...}}
+
+``decode`` either returns a fully validated message or raises :class:`DecodeError`; it never raises
+anything else and never returns a partially filled message. It rejects: non-bytes input, oversize
+payloads (global ``max_bytes`` and a small per-type limit for control messages), truncated bytes,
+trailing garbage, msgpack extension types, wrong envelope, unknown type, unexpected type (``expect``),
+other major version, missing/unknown fields, wrong types or lengths, and NaN/Inf.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, TypeVar
+
+import msgpack
+
+from schemas.fields import I64_MAX, I64_MIN, FieldError
+from schemas.messages import MESSAGE_TYPES, SCHEMA_MAJOR, SCHEMA_MINOR, Stamp, _check_extra
+
+DEFAULT_MAX_BYTES = 16384  # no message type is anywhere near this; per-type limits are tighter
+T = TypeVar("T")
+
+
+class DecodeError(ValueError):
+    """Bytes that are not a valid, supported message; the text says why."""
+
+
+def _spec(cls: type) -> tuple[tuple[str, Any], ...]:
+    return tuple((f.name, f.metadata["kind"].check) for f in dataclasses.fields(cls) if "kind" in f.metadata)
+
+
+_SPECS: dict[type, tuple[tuple[str, Any], ...]] = {cls: _spec(cls) for cls in MESSAGE_TYPES.values()}
+_NAMES: dict[type, tuple[str, ...]] = {cls: tuple(n for n, _ in spec) for cls, spec in _SPECS.items()}
+_STAMP_SPEC = _spec(Stamp)
+_NAMES_STAMP = tuple(n for n, _ in _STAMP_SPEC)
+_ENVELOPE_KEYS = frozenset(("type", "ver", "stamp", "body"))
+_VERSION = [SCHEMA_MAJOR, SCHEMA_MINOR]
+_setattr = object.__setattr__
+
+
+def _reject_ext(code: int, data: bytes) -> Any:
+    raise DecodeError(f"msgpack extension type {code} is not allowed")
+
+
+def encode(message: Any, stamp: Stamp | None = None) -> bytes:
+    """Message -> bytes. ``stamp`` (if given) replaces the message's own stamp on the wire."""
+    cls = type(message)
+    names = _NAMES.get(cls)
+    if names is None:
+        raise TypeError(f"not a wire message: {cls.__name__}")
+    st = message.stamp if stamp is None else stamp
+    body = {n: getattr(message, n) for n in names}
+    envelope = {"type": cls.TYPE, "ver": _VERSION, "stamp": st.to_wire(), "body": body}
+    return msgpack.packb(envelope, use_bin_type=True)
+
+
+def _unpack(data: Any, limit: int) -> Any:
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise DecodeError(f"expected bytes, got {type(data).__name__}")
+    if len(data) > limit:
+        raise DecodeError(f"payload of {len(data)} bytes exceeds the limit of {limit}")
+    try:
+        return msgpack.unpackb(data, raw=False, strict_map_key=True, ext_hook=_reject_ext, timestamp=0)
+    except DecodeError:
+        raise
+    except msgpack.ExtraData:
+        raise DecodeError("trailing bytes after the message") from None
+    except Exception as exc:  # msgpack raises several types for truncated/invalid input
+        raise DecodeError(f"malformed msgpack ({type(exc).__name__}: {exc})") from None
+
+
+def _build(cls: type[T], names: tuple[str, ...], values: list[Any], stamp: Stamp | None) -> T:
+    obj = object.__new__(cls)
+    for i, n in enumerate(names):
+        _setattr(obj, n, values[i])
+    if stamp is not None:
+        _setattr(obj, "stamp", stamp)
+    return obj
+
+
+def _fields(what: str, spec: tuple[tuple[str, Any], ...], src: Any) -> list[Any]:
+    out = []
+    try:
+        for name, check in spec:
+            out.append(check(src[name]))
+    except KeyError:
+        raise DecodeError(f"{what}: missing field {name!r}") from None
+    except FieldError as exc:
+        raise DecodeError(f"{what}.{name}: {exc}") from None
+    return out
+
+
+def _stamp_fields(values: list[Any]) -> list[Any]:
+    s0, s1, s2, s3, s4, s5 = values
+    if (  # fast path for the common, valid case; the loop below names the offending field
+        type(s0) is int and type(s1) is int and type(s2) is int and type(s3) is int and type(s4) is int
+        and type(s5) is int and 0 <= s0 <= I64_MAX and -1 <= s2 <= I64_MAX and 0 <= s5 <= I64_MAX
+        and I64_MIN <= s1 <= I64_MAX and I64_MIN <= s3 <= I64_MAX and I64_MIN <= s4 <= I64_MAX
+    ):
+        return values
+    out = []
+    for i, (name, check) in enumerate(_STAMP_SPEC):
+        try:
+            out.append(check(values[i]))
+        except FieldError as exc:
+            raise DecodeError(f"stamp.{name}: {exc}") from None
+    return out
+
+
+def decode(data: bytes, *, max_bytes: int | None = None, expect: type[T] | None = None) -> T | Any:
+    """Bytes -> message, or :class:`DecodeError`. ``expect``: the only acceptable message class."""
+    try:
+        return _decode(data, max_bytes, expect)
+    except DecodeError:
+        raise
+    except Exception as exc:  # defensive: nothing but DecodeError may escape
+        raise DecodeError(f"invalid message ({type(exc).__name__}: {exc})") from None
+
+
+def _decode(data: Any, max_bytes: int | None, expect: type | None) -> Any:
+    env = _unpack(data, max_bytes or DEFAULT_MAX_BYTES)
+    if type(env) is not dict or env.keys() != _ENVELOPE_KEYS:
+        raise DecodeError("not a message envelope (want a map with keys type, ver, stamp, body)")
+    cls = MESSAGE_TYPES.get(env["type"]) if type(env["type"]) is str else None
+    if cls is None:
+        raise DecodeError(f"unknown message type {str(env['type'])[:40]!r}")
+    if expect is not None and cls is not expect:
+        raise DecodeError(f"expected {expect.__name__}, got {cls.__name__}")
+    if max_bytes is None and len(data) > cls.MAX_BYTES:
+        raise DecodeError(f"{cls.__name__} of {len(data)} bytes exceeds its limit of {cls.MAX_BYTES}")
+    ver = env["ver"]
+    if type(ver) is not list or len(ver) != 2 or type(ver[0]) is not int or type(ver[1]) is not int:
+        raise DecodeError("ver must be [major, minor]")
+    if ver[0] != SCHEMA_MAJOR:
+        raise DecodeError(f"unsupported schema major version {ver[0]} (this build speaks {SCHEMA_MAJOR})")
+    st = env["stamp"]
+    if type(st) is not list or len(st) != len(_STAMP_SPEC):
+        raise DecodeError(f"stamp must be an array of {len(_STAMP_SPEC)} integers")
+    stamp = _build(Stamp, _NAMES_STAMP, _stamp_fields(st), None)
+    body = env["body"]
+    if type(body) is not dict:
+        raise DecodeError("body must be a map")
+    spec = _SPECS[cls]
+    if len(body) != len(spec) and ver[1] <= SCHEMA_MINOR:
+        unknown = sorted(str(k) for k in body if k not in _NAMES[cls])
+        if unknown:
+            raise DecodeError(f"{cls.__name__}: unknown field {unknown[0][:40]!r}")
+    msg = _build(cls, _NAMES[cls], _fields(cls.__name__, spec, body), stamp)
+    try:
+        _check_extra(msg)
+    except FieldError as exc:
+        raise DecodeError(str(exc)) from None
+    return msg

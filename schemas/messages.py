@@ -1,0 +1,187 @@
+"""Versioned wire messages (DESIGN.md sections 1 and 3).
+
+Every message is a frozen, slotted, keyword-only dataclass. Each field's metadata names its wire kind
+(:mod:`schemas.fields`) and a one-line doc with unit and frame; vectors are tuples of floats and say
+their frame in the name (``*_world``: world/operator frame W, ``*_body``: body frame B1). Twists are
+``[v; omega]`` and wrenches ``[f; tau]``. Every message carries a latency :class:`Stamp`; its ``seq``
+is the message's sequence number (``msg.seq``), assigned per publisher stream by the sender.
+
+Versioning: ``MAJOR`` changes break the wire (a receiver rejects a newer major); ``MINOR`` only adds
+fields, and a receiver ignores fields it does not know when the sender's minor is newer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from schemas.fields import I64_MAX, I64_MIN, Bool, FieldError, Float, Int, Kind, Str, Vec
+
+SCHEMA_MAJOR = 1
+SCHEMA_MINOR = 0
+
+MODES = ("position", "attitude", "full", "position_yaw")
+STATES = ("INIT", "IDLE", "ENGAGED", "HOLD", "FAULT", "STOPPED")
+SEVERITIES = ("debug", "info", "warning", "error", "critical")
+MAX_ROTORS = 16
+
+_VEC6 = Vec(6)
+_VEC3 = Vec(3)
+_QUAT = Vec(4)
+
+
+def wire(kind: Kind, text: str, default: Any = dataclasses.MISSING) -> Any:
+    """Field with a wire kind and a doc string; ``default`` may be a value or a zero-arg factory."""
+    meta = {"kind": kind, "doc": text}
+    if callable(default):
+        return field(default_factory=default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+class _Validated:
+    """Mixin: ``__post_init__`` normalises and validates every field via its kind (FieldError names it)."""
+
+    __slots__ = ()
+    TYPE: ClassVar[str]
+    MAX_BYTES: ClassVar[int] = 4096
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            kind = f.metadata.get("kind")
+            if kind is None:
+                continue
+            try:
+                value = kind.coerce(getattr(self, f.name))
+            except FieldError as exc:
+                raise FieldError(f"{type(self).__name__}.{f.name}: {exc}") from None
+            object.__setattr__(self, f.name, value)
+        _check_extra(self)
+
+
+def _check_extra(msg: Any) -> None:
+    """Cross-field invariants (kept tiny; the decoder runs them too)."""
+    stamp = getattr(msg, "stamp", None)
+    if stamp is not None and not isinstance(stamp, Stamp):
+        raise FieldError(f"{type(msg).__name__}.stamp: expected a Stamp, got {type(stamp).__name__}")
+    if isinstance(msg, Telemetry) and len(msg.rotor_thrust) != len(msg.rotor_tilt):
+        raise FieldError("Telemetry: rotor_thrust and rotor_tilt must have the same length")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Stamp(_Validated):
+    """Latency stamp: our send time plus an echo of the last message received from the peer."""
+
+    TYPE: ClassVar[str] = "Stamp"
+    seq: int = wire(Int(0, I64_MAX), "sequence number of this message on its stream", 0)
+    t_send_ns: int = wire(Int(I64_MIN, I64_MAX), "sender's monotonic clock at send [ns]", 0)
+    echo_seq: int = wire(Int(-1, I64_MAX), "seq of the last message received from the peer (-1: none)", -1)
+    echo_t_send_ns: int = wire(Int(I64_MIN, I64_MAX), "peer's send time of that message, peer clock [ns]", 0)
+    echo_t_recv_ns: int = wire(Int(I64_MIN, I64_MAX), "our receive time of that message, our clock [ns]", 0)
+    echo_hold_ns: int = wire(Int(0, I64_MAX), "our time between receiving it and this send [ns]", 0)
+
+    def to_wire(self) -> list[int]:
+        return [self.seq, self.t_send_ns, self.echo_seq, self.echo_t_send_ns, self.echo_t_recv_ns,
+                self.echo_hold_ns]
+
+
+class _Message(_Validated):
+    __slots__ = ()
+
+    @property
+    def seq(self) -> int:
+        """Sequence number on this message's stream (the stamp's)."""
+        return self.stamp.seq  # type: ignore[attr-defined]
+
+
+def _zeros6() -> tuple[float, ...]:
+    return (0.0,) * 6
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TwistCommand(_Message):
+    """Master -> aerial: commanded twist xi_c after the deadband map and mode gate (eq.10)."""
+
+    TYPE: ClassVar[str] = "TwistCommand"
+    MAX_BYTES: ClassVar[int] = 512
+    engaged: bool = wire(Bool(), "operator engage switch; False commands xi_c = 0 and hold", False)
+    mode: str = wire(Str(choices=MODES), "which components are teleoperated", "full")
+    xi_world: tuple[float, ...] = wire(_VEC6, "commanded twist [v (m/s); omega (rad/s)] in W", _zeros6)
+    stamp: Stamp = field(default_factory=Stamp)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FeedbackWrench(_Message):
+    """Aerial -> master: haptic feedback wrench (eq.29-31) and its parts."""
+
+    TYPE: ClassVar[str] = "FeedbackWrench"
+    MAX_BYTES: ClassVar[int] = 1024
+    w_world: tuple[float, ...] = wire(_VEC6, "total feedback wrench [f (N); tau (N m)] in W", _zeros6)
+    w_interaction_world: tuple[float, ...] = wire(_VEC6, "interaction-filter part [N; N m] in W", _zeros6)
+    w_saturation_world: tuple[float, ...] = wire(_VEC6, "saturation-filter part [N; N m] in W", _zeros6)
+    interaction_active: bool = wire(Bool(), "interaction filter is modifying the command", False)
+    saturation_active: bool = wire(Bool(), "saturation filter is modifying the command", False)
+    feasible: bool = wire(Bool(), "both QPs solved (False: documented fallback in use)", True)
+    stamp: Stamp = field(default_factory=Stamp)
+
+
+def _unit_quat() -> tuple[float, ...]:
+    return (1.0, 0.0, 0.0, 0.0)
+
+
+def _zeros3() -> tuple[float, ...]:
+    return (0.0,) * 3
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Telemetry(_Message):
+    """Aerial -> anyone, low rate: measured and desired state, actuators, solver and loop health."""
+
+    TYPE: ClassVar[str] = "Telemetry"
+    MAX_BYTES: ClassVar[int] = 4096
+    p_world: tuple[float, ...] = wire(_VEC3, "position of B1 in W [m]", _zeros3)
+    q_world_body: tuple[float, ...] = wire(_QUAT, "attitude of B1 in W, quaternion [w, x, y, z]", _unit_quat)
+    v_world: tuple[float, ...] = wire(_VEC3, "linear velocity in W [m/s]", _zeros3)
+    omega_body: tuple[float, ...] = wire(_VEC3, "angular velocity in B1 [rad/s]", _zeros3)
+    p_d_world: tuple[float, ...] = wire(_VEC3, "desired position in W [m]", _zeros3)
+    q_d_world_body: tuple[float, ...] = wire(_QUAT, "desired attitude, quaternion [w, x, y, z]", _unit_quat)
+    rotor_thrust: tuple[float, ...] = wire(Vec(0, MAX_ROTORS), "per-rotor thrust setpoints [N]", tuple)
+    rotor_tilt: tuple[float, ...] = wire(Vec(0, MAX_ROTORS), "per-arm tilt setpoints [rad]", tuple)
+    thrust_margin: float = wire(Float(), "min distance of any rotor thrust to its limits [N]", 0.0)
+    solver_status: str = wire(Str(64), "last QP status ('solved', 'infeasible', 'fallback', ...)", "")
+    solver_iterations: int = wire(Int(), "iterations of the last QP solve", 0)
+    solver_time_s: float = wire(Float(0.0), "wall time of the last QP solves [s]", 0.0)
+    cycle_p50_s: float = wire(Float(0.0), "control cycle duration median [s]", 0.0)
+    cycle_p99_s: float = wire(Float(0.0), "control cycle duration 99th percentile [s]", 0.0)
+    cycle_max_s: float = wire(Float(0.0), "control cycle duration maximum [s]", 0.0)
+    overruns: int = wire(Int(), "control cycles that missed their deadline", 0)
+    stamp: Stamp = field(default_factory=Stamp)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Status(_Message):
+    """Either station -> anyone: role, state machine state and identity of the running software."""
+
+    TYPE: ClassVar[str] = "Status"
+    role: str = wire(Str(32), "station role ('master', 'aerial', ...)", "")
+    state: str = wire(Str(choices=STATES), "state machine state", "INIT")
+    software_version: str = wire(Str(64), "omniteleop version string", "")
+    config_hash: str = wire(Str(64), "teleop.config.config_hash of the loaded config", "")
+    detail: str = wire(Str(256), "human-readable reason for the state (e.g. fault text)", "")
+    stamp: Stamp = field(default_factory=Stamp)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Event(_Message):
+    """A discrete, human-relevant occurrence (state change, link loss, fault)."""
+
+    TYPE: ClassVar[str] = "Event"
+    severity: str = wire(Str(choices=SEVERITIES), "severity", "info")
+    code: str = wire(Str(64), "stable machine-readable code, e.g. 'link.lost'", "")
+    text: str = wire(Str(1024), "human-readable description", "")
+    stamp: Stamp = field(default_factory=Stamp)
+
+
+MESSAGE_TYPES: dict[str, type] = {
+    cls.TYPE: cls for cls in (TwistCommand, FeedbackWrench, Telemetry, Status, Event)
+}

@@ -1,0 +1,126 @@
+"""Simulated leader arm implementing ``teleop.protocols.MasterDevice``.
+
+Physics per step (semi-implicit Euler at dt, default 1 kHz):
+    tau_app = clip(tau_cmd, -tau_max, tau_max)                (clips counted)
+    tau_ext = J_ee^T(q) w_hand   (J in LOCAL_WORLD_ALIGNED, w from the operator-hand model)
+    tau_f   = -b dq - f_c tanh(dq / eps)                         (regularised Coulomb + viscous)
+    ddq     = aba(q, dq, tau_app + tau_f + tau_ext)               (pinocchio forward dynamics)
+    dq += dt ddq;  q += dt dq;  joint limits are inelastic stops.
+Measurements: q quantised to the encoder resolution plus seeded Gaussian noise; dq with seeded
+noise (optionally quantised); tau is the applied (clipped) torque, as Dynamixel-class servos report.
+``truth()`` is for metrics only: no control code may read it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from master_station.arm_model import ArmModel, ArmModelParams
+from teleop.config import doc
+from teleop.protocols import JointState
+
+from .operator import OperatorHand
+
+
+@dataclass(frozen=True)
+class MasterArmSimParams:
+    dt: float = field(default=0.001, metadata=doc("physics step [s]"))
+    arm: ArmModelParams = field(default_factory=ArmModelParams)
+    q0: tuple[float, ...] = field(default=(), metadata=doc("initial joint angles; empty = neutral posture [rad]"))
+    friction_viscous: tuple[float, ...] = field(default=(0.02,) * 7, metadata=doc("viscous friction [N m s/rad]"))
+    friction_coulomb: tuple[float, ...] = field(default=(0.01,) * 7, metadata=doc("Coulomb friction [N m]"))
+    friction_eps: float = field(default=0.02, metadata=doc("tanh regularisation speed [rad/s]"))
+    encoder_counts: int = field(default=4096, metadata=doc("encoder counts per revolution; 0 = no quantisation"))
+    q_noise: float = field(default=0.0, metadata=doc("position noise std [rad]"))
+    dq_noise: float = field(default=0.005, metadata=doc("velocity noise std [rad/s]"))
+    dq_resolution: float = field(default=0.0, metadata=doc("velocity quantum (Dynamixel: 0.024); 0 = off [rad/s]"))
+    seed: int = field(default=0, metadata=doc("noise seed (same seed -> same trajectory)"))
+
+
+class MasterArmSim:
+    """Torque-controlled 7-DoF leader arm in simulation (MasterDevice protocol + ``step``)."""
+
+    def __init__(self, params: MasterArmSimParams | None = None, hand: OperatorHand | None = None) -> None:
+        self.params = pr = params or MasterArmSimParams()
+        self.arm = ArmModel(pr.arm)
+        self.model, self.data = self.arm.model, self.arm.data
+        n = self.arm.nv
+        self.hand = hand or OperatorHand.none()
+        self.rng = np.random.default_rng(pr.seed)
+        self.q = np.array(pr.q0 if pr.q0 else pr.arm.q_neutral, dtype=float)
+        self.dq = np.zeros(n)
+        self.t = 0.0
+        self.tau_cmd = np.zeros(n)
+        self.tau_app = np.zeros(n)  # applied (clipped) torque [N m]
+        self.tau_ext = np.zeros(n)  # J^T w_hand [N m]
+        self.w_hand = np.zeros(6)  # hand wrench at the handle, W-aligned [N, N m]
+        self.tau_max = self.arm.tau_max.copy()
+        self.b = np.asarray(pr.friction_viscous, dtype=float)
+        self.fc = np.asarray(pr.friction_coulomb, dtype=float)
+        self.clip_count = 0  # steps in which at least one joint torque was clipped
+        self.healthy, self.fault = True, ""
+        self._q_res = 2.0 * np.pi / pr.encoder_counts if pr.encoder_counts > 0 else 0.0
+        self._twist = np.zeros(6)
+
+    # ---- MasterDevice -----------------------------------------------------------------------
+    def read_state(self) -> JointState:
+        pr, n = self.params, self.arm.nv
+        q = self.q + (pr.q_noise * self.rng.standard_normal(n) if pr.q_noise > 0 else 0.0)
+        if self._q_res > 0:
+            q = np.round(q / self._q_res) * self._q_res
+        dq = self.dq + (pr.dq_noise * self.rng.standard_normal(n) if pr.dq_noise > 0 else 0.0)
+        if pr.dq_resolution > 0:
+            dq = np.round(dq / pr.dq_resolution) * pr.dq_resolution
+        return JointState(
+            t=self.t, q=np.asarray(q, dtype=float), dq=np.asarray(dq, dtype=float), tau=self.tau_app.copy(),
+            healthy=self.healthy, fault=self.fault,
+        )
+
+    def write_torque(self, tau: np.ndarray) -> None:
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != self.tau_cmd.shape or not np.all(np.isfinite(tau)):
+            self.tau_cmd[:] = 0.0  # malformed command: zero torque (never raises)
+            return
+        self.tau_cmd[:] = tau
+
+    def safe_stop(self) -> None:
+        self.tau_cmd[:] = 0.0
+
+    def close(self) -> None:
+        self.safe_stop()
+
+    def inject_fault(self, reason: str = "injected fault") -> None:
+        self.healthy, self.fault = False, reason
+
+    # ---- physics ---------------------------------------------------------------------------
+    def step(self, dt: float | None = None) -> None:
+        dt = self.params.dt if dt is None else dt
+        m, d, arm = self.model, self.data, self.arm
+        np.clip(self.tau_cmd, -self.tau_max, self.tau_max, out=self.tau_app)
+        if np.any(self.tau_app != self.tau_cmd):
+            self.clip_count += 1
+        arm.update_kinematics(self.q)
+        self._twist[:] = arm.J @ self.dq  # handle twist [v; omega], W-aligned
+        self.w_hand[:] = self.hand.wrench(self.t, arm.p_ee, arm.R_ee, self._twist[:3], self._twist[3:])
+        self.tau_ext[:] = arm.J.T @ self.w_hand  # J^T w
+        tau_f = -self.b * self.dq - self.fc * np.tanh(self.dq / self.params.friction_eps)
+        ddq = pin.aba(m, d, self.q, self.dq, self.tau_app + tau_f + self.tau_ext)
+        self.dq += dt * ddq
+        self.q += dt * self.dq
+        lo, hi = arm.q_lower, arm.q_upper
+        hit = (self.q < lo) | (self.q > hi)
+        if np.any(hit):
+            np.clip(self.q, lo, hi, out=self.q)
+            self.dq[hit] = 0.0
+        self.t += dt
+
+    def truth(self) -> dict[str, np.ndarray | float]:
+        """Ground truth for metrics/tests only."""
+        p, R = self.arm.fk(self.q)
+        return {
+            "t": self.t, "q": self.q.copy(), "dq": self.dq.copy(), "p_handle": p, "R_handle": R,
+            "w_hand": self.w_hand.copy(), "tau_ext": self.tau_ext.copy(), "tau_applied": self.tau_app.copy(),
+        }

@@ -1,0 +1,109 @@
+"""Operator-hand model: a 6-D spring-damper between the handle and an intended hand pose.
+
+The hand grasps the handle at the pose it finds it in (the *grasp anchor*) and then follows a
+script of timed segments (loadable from TOML as a list of tables):
+
+  kind = "hold"     spring to the anchor (hand still)
+  kind = "move"     spring to anchor + offset (rotation: + rot_offset, a rotation vector in W),
+                    reached with a smooth (quintic) profile over ``move_time``, then held
+  kind = "push"     like "move" (reached instantly) but the spring force saturates at force_max:
+                    the hand leans towards a target it may not reach
+  kind = "wrench"   a constant, known wrench [force; torque] in W, regardless of the handle motion
+  kind = "release"  hand off: zero wrench; the next grasp re-anchors at the handle pose then
+  kind = "none"     same as release (used for "no hand")
+
+All wrenches are world-aligned at the handle origin (pinocchio LOCAL_WORLD_ALIGNED), so the arm
+sim applies tau_ext = J^T w. Feedback wrenches on the arm therefore really push the hand's spring.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from teleop.config import doc
+from teleop.lie import exp_so3, log_so3
+
+Kind = Literal["hold", "move", "push", "wrench", "release", "none"]
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class HandSegment:
+    kind: Kind = field(default="hold", metadata=doc("hold|move|push|wrench|release|none"))
+    duration: float = field(default=1.0, metadata=doc("segment length [s] (the last one lasts forever)"))
+    offset: Vec3 = field(default=(0.0, 0.0, 0.0), metadata=doc("move/push target minus grasp anchor, W [m]"))
+    rot_offset: Vec3 = field(default=(0.0, 0.0, 0.0), metadata=doc("move/push rotation vector, W [rad]"))
+    move_time: float = field(default=0.5, metadata=doc("move: time to reach the offset [s]"))
+    force_max: float = field(default=5.0, metadata=doc("push: saturation of the spring force [N]"))
+    force: Vec3 = field(default=(0.0, 0.0, 0.0), metadata=doc("wrench: constant force, W [N]"))
+    torque: Vec3 = field(default=(0.0, 0.0, 0.0), metadata=doc("wrench: constant torque, W [N m]"))
+
+
+@dataclass(frozen=True)
+class HandParams:
+    stiffness_t: float = field(default=200.0, metadata=doc("hand translational stiffness [N/m]"))
+    damping_t: float = field(default=8.0, metadata=doc("hand translational damping [N s/m]"))
+    stiffness_r: float = field(default=2.0, metadata=doc("hand rotational stiffness [N m/rad]"))
+    damping_r: float = field(default=0.05, metadata=doc("hand rotational damping [N m s/rad]"))
+    segments: tuple[HandSegment, ...] = field(
+        default=(HandSegment(kind="none"),), metadata=doc("the script, played in order from t = 0")
+    )
+
+
+def _quintic(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+class OperatorHand:
+    """``wrench(t, p, R, v, omega)`` -> [f; tau] on the handle (W-aligned, at the handle)."""
+
+    def __init__(self, params: HandParams | None = None) -> None:
+        self.params = params or HandParams()
+        self._starts = np.cumsum([0.0] + [s.duration for s in self.params.segments])[:-1]
+        self._p_anchor: np.ndarray | None = None
+        self._R_anchor = np.eye(3)
+        self.w = np.zeros(6)  # last wrench [N, N m]
+        self.p_target = np.zeros(3)  # last intended hand position (diagnostics) [m]
+
+    @classmethod
+    def none(cls) -> OperatorHand:
+        return cls(HandParams(segments=(HandSegment(kind="none"),)))
+
+    @classmethod
+    def constant_wrench(cls, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0)) -> OperatorHand:
+        return cls(HandParams(segments=(HandSegment(kind="wrench", force=tuple(force), torque=tuple(torque)),)))
+
+    def segment(self, t: float) -> tuple[HandSegment, float]:
+        """Active segment at t and the time since it began."""
+        i = max(int(np.searchsorted(self._starts, t, side="right")) - 1, 0)
+        return self.params.segments[i], t - float(self._starts[i])
+
+    def wrench(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        seg, tau_s = self.segment(t)
+        w, pr = self.w, self.params
+        if seg.kind in ("release", "none"):
+            self._p_anchor = None
+            w[:] = 0.0
+            return w
+        if seg.kind == "wrench":
+            w[:3], w[3:] = seg.force, seg.torque
+            return w
+        if self._p_anchor is None:  # grasp: anchor where the handle is
+            self._p_anchor, self._R_anchor = p.copy(), R.copy()
+        s = 0.0 if seg.kind == "hold" else 1.0
+        if seg.kind == "move":
+            s = _quintic(tau_s / seg.move_time) if seg.move_time > 0 else 1.0
+        self.p_target[:] = self._p_anchor + s * np.asarray(seg.offset)
+        R_t = exp_so3(s * np.asarray(seg.rot_offset)) @ self._R_anchor
+        f = pr.stiffness_t * (self.p_target - p)
+        if seg.kind == "push":
+            n = float(np.linalg.norm(f))
+            if n > seg.force_max:
+                f *= seg.force_max / n
+        w[:3] = f - pr.damping_t * v
+        w[3:] = pr.stiffness_r * log_so3(R_t @ R.T) - pr.damping_r * omega
+        return w

@@ -1,0 +1,102 @@
+"""The vehicle as a pinocchio free-flyer rigid body, integrated on SE(3).
+
+The joint frame is the geometric body frame B1 (rotor centre, where the allocation applies its
+wrench). The centre of mass may sit off the B1 origin (model mismatch), and a payload (a hooked box)
+is added to the body inertia while it is attached. Pinocchio's free-flyer velocity is the local
+(body) twist ``[R^T p_dot; omega]``; :meth:`v_world` converts for world-frame outputs.
+
+Integration is semi-implicit Euler on the Lie group: ``v += aba(q, v, tau) dt`` then
+``q = integrate(q, v dt)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+
+def free_flyer_model(mass: float, inertia: np.ndarray, com_body: np.ndarray) -> pin.Model:
+    """A one-body pinocchio model with a free-flyer joint; inertia (3x3) about the CoM in B1."""
+    model = pin.Model()
+    jid = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
+    model.appendBodyToJoint(jid, pin.Inertia(mass, np.asarray(com_body, float), inertia), pin.SE3.Identity())
+    return model
+
+
+class RigidBody:
+    """Free-flyer state (q: xyz + quaternion xyzw, v: local twist) with preallocated buffers."""
+
+    def __init__(self, mass: float, inertia: np.ndarray, com_body: np.ndarray | None = None):
+        com = np.zeros(3) if com_body is None else np.asarray(com_body, float)
+        self.model = free_flyer_model(mass, np.asarray(inertia, float), com)
+        self.data = self.model.createData()
+        self._base_inertia = pin.Inertia(self.model.inertias[1])
+        self.q = pin.neutral(self.model)
+        self.v = np.zeros(6)
+        self.a = np.zeros(6)
+        self._tau = np.zeros(6)
+        self._R = np.eye(3)
+        self._R_valid = True
+
+    # --- state ---------------------------------------------------------------------------
+    def set_state(self, p_world, R_world_body, v_world, omega_body) -> None:
+        R = np.asarray(R_world_body, float)
+        self.q[:3] = p_world
+        self.q[3:] = pin.Quaternion(R).coeffs()
+        self.v[:3] = R.T @ np.asarray(v_world, float)
+        self.v[3:] = omega_body
+        self._R_valid = False
+
+    @property
+    def p_world(self) -> np.ndarray:
+        return self.q[:3]
+
+    @property
+    def R_world_body(self) -> np.ndarray:
+        if not self._R_valid:
+            x, y, z, w = self.q[3:]
+            self._R[:] = (
+                (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+                (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+                (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
+            )
+            self._R_valid = True
+        return self._R
+
+    def v_world(self) -> np.ndarray:
+        return self.R_world_body @ self.v[:3]
+
+    @property
+    def omega_body(self) -> np.ndarray:
+        return self.v[3:]
+
+    @property
+    def mass(self) -> float:
+        return float(self.model.inertias[1].mass)
+
+    # --- payload -------------------------------------------------------------------------
+    def set_payload(self, mass: float, com_body: np.ndarray, inertia_com: np.ndarray) -> None:
+        """Add a rigidly attached payload (mass, CoM in B1, inertia about its CoM)."""
+        payload = pin.Inertia(mass, np.asarray(com_body, float), np.asarray(inertia_com, float))
+        self.model.inertias[1] = self._base_inertia + payload
+
+    def clear_payload(self) -> None:
+        self.model.inertias[1] = self._base_inertia
+
+    # --- dynamics ------------------------------------------------------------------------
+    def step(self, dt: float, wrench_body: np.ndarray) -> None:
+        """Advance by dt under the body wrench [f; tau] (B1 axes, about the B1 origin) plus gravity."""
+        self._tau[:] = wrench_body
+        self.a[:] = pin.aba(self.model, self.data, self.q, self.v, self._tau)
+        self.v += self.a * dt
+        self.q[:] = pin.integrate(self.model, self.q, self.v * dt)
+        self._R_valid = False
+
+    def energy(self) -> float:
+        """Kinetic energy (no potential) [J]."""
+        return float(pin.computeKineticEnergy(self.model, self.data, self.q, self.v))
+
+    def angular_momentum_world(self) -> np.ndarray:
+        """Angular momentum about the CoM, in W [kg m^2/s]."""
+        inertia = self.model.inertias[1]
+        return self.R_world_body @ (inertia.inertia @ self.v[3:])

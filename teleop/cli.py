@@ -1,0 +1,201 @@
+"""The umbrella ``teleop`` command: ``router``, ``ping``, ``demo`` and plugin subcommands.
+
+Packages add subcommands through the entry-point group ``omniteleop.commands``: each entry point names
+a function ``register(subparsers)`` that adds a parser and sets ``func=callable(args) -> int``. This
+module imports neither the stations nor the sim (DESIGN.md section 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from importlib.metadata import entry_points
+from typing import Any
+
+from teleop import __version__
+
+ENTRY_POINT_GROUP = "omniteleop.commands"
+
+
+def _add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "peer") -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--zenoh-config", metavar="JSON5", help="zenoh config file (deploy/zenoh/*.json5)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), help=f"node mode (default {default_mode})")
+    g.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="endpoint, e.g. tcp/10.0.0.2:7447")
+    g.add_argument("--listen", action="append", default=[], metavar="EP", help="endpoint to listen on")
+    g.add_argument("--scouting", action="store_true", help="enable UDP multicast scouting")
+    g.add_argument("--lease", type=float, metavar="S", help="link lease [s] (default 1.0)")
+    g.add_argument("--vehicle", default="vehicle0", help="vehicle id in the key expressions")
+    p.set_defaults(_default_mode=default_mode)
+
+
+def zenoh_config_from_args(args: argparse.Namespace) -> Any:
+    """ZenohConfig from the common flags (a file first, flags override it)."""
+    from teleop.transport import ZenohConfig
+
+    over: dict[str, Any] = {}
+    if args.mode:
+        over["mode"] = args.mode
+    if args.connect:
+        over["connect"] = tuple(args.connect)
+    if args.listen:
+        over["listen"] = tuple(args.listen)
+    if args.scouting:
+        over["multicast_scouting"] = True
+    if args.lease is not None:
+        over["lease_s"] = args.lease
+    if args.zenoh_config:
+        return ZenohConfig.from_file(args.zenoh_config, **over)
+    over.setdefault("mode", args._default_mode)
+    return ZenohConfig(**over)
+
+
+def _wait_for_signal(duration_s: float | None) -> None:
+    """Block until SIGINT/SIGTERM (or ``duration_s``)."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    stop.wait(duration_s)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from teleop.transport import Transport
+
+    cfg = zenoh_config_from_args(args)
+    with Transport(cfg, args.vehicle):
+        print(f"teleop router: mode={cfg.mode} listen={list(cfg.listen) or 'default'} (Ctrl-C to stop)",
+              flush=True)
+        _wait_for_signal(args.duration)
+    return 0
+
+
+def cmd_ping(args: argparse.Namespace) -> int:
+    from teleop.ping import PingServer, run_client
+    from teleop.transport import Transport
+
+    cfg = zenoh_config_from_args(args)
+    role = "ping-server" if args.serve else "ping-client"
+    with Transport(cfg, args.vehicle, role) as t:
+        if args.serve:
+            server = PingServer(t)
+            print(f"teleop ping: serving on {t.keys.twist} (Ctrl-C to stop)", flush=True)
+            _wait_for_signal(args.duration)
+            _print_report("server", server.report(), args.json, {"answered": server.answered})
+            return 0
+        try:
+            res = run_client(t, count=args.count, rate_hz=args.rate, timeout_s=args.timeout,
+                             wait_peer_s=args.wait)
+        except TimeoutError as exc:
+            print(f"teleop ping: {exc}", file=sys.stderr)
+            return 2
+        extra = {"sent": res.sent, "received": res.received, "timeouts": res.timeouts,
+                 "decode_errors": res.decode_errors}
+        _print_report("client", res.report, args.json, extra)
+        return 0 if res.received > 0 else 1
+
+
+def _print_report(side: str, rep: Any, as_json: bool, extra: dict) -> None:
+    from dataclasses import asdict
+
+    if as_json:
+        print(json.dumps({"side": side, **extra, "report": asdict(rep)}), flush=True)
+        return
+    print(f"[{side}] " + "  ".join(f"{k} {v}" for k, v in extra.items()))
+    for line in rep.lines():
+        print(f"[{side}] {line}")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# --- demo -------------------------------------------------------------------------------------------
+# PLACEHOLDER for the stations engineer: replace the body of cmd_demo with spawning the master and
+# aerial station processes (teleop-master / teleop-aerial) on loopback. For now it runs a loopback ping
+# between two subprocesses, which exercises schemas, transport, liveliness and latency end to end.
+def cmd_demo(args: argparse.Namespace) -> int:
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    base = [sys.executable, "-m", "teleop.cli", "ping", "--vehicle", args.vehicle]
+    server = subprocess.Popen([*base, "--serve", "--listen", ep, "--duration", str(args.duration + 30)])
+    try:
+        count = str(int(args.duration * 200))
+        client = subprocess.run([*base, "--connect", ep, "--count", count], check=False)
+        return client.returncode
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            server.wait(10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait()
+# --- end demo ---------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="teleop", description="omniteleop bilateral teleoperation runtime")
+    ap.add_argument("--version", action="version", version=f"omniteleop {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("router", help="run a Zenoh router (Python session in router mode)")
+    _add_zenoh_args(p, default_mode="router")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("ping", help="command->feedback RTT and one-way delays with the real schemas")
+    _add_zenoh_args(p)
+    p.add_argument("--serve", action="store_true", help="answer pings (run this on the aerial host)")
+    p.add_argument("--count", type=int, default=1000, help="commands to send")
+    p.add_argument("--rate", type=float, default=200.0, help="send rate [Hz] (0: back to back)")
+    p.add_argument("--timeout", type=float, default=0.5, help="per-ping reply timeout [s]")
+    p.add_argument("--wait", type=float, default=10.0, help="wait this long for the server [s]")
+    p.add_argument("--duration", type=float, help="server: stop after this many seconds")
+    p.add_argument("--json", action="store_true", help="print one JSON line instead of a table")
+    p.set_defaults(func=cmd_ping)
+
+    p = sub.add_parser("demo", help="run both stations on this machine (loopback)")
+    p.add_argument("--vehicle", default="vehicle0", help="vehicle id")
+    p.add_argument("--duration", type=float, default=5.0, help="run time [s]")
+    p.set_defaults(func=cmd_demo)
+
+    load_plugins(sub)
+    return ap
+
+
+def load_plugins(sub: argparse._SubParsersAction) -> list[str]:
+    """Call every ``omniteleop.commands`` entry point's ``register(subparsers)``; a broken one is reported."""
+    loaded = []
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            ep.load()(sub)
+            loaded.append(ep.name)
+        except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the CLI
+            print(f"teleop: plugin {ep.name!r} ({ep.value}) failed to load: {exc}", file=sys.stderr)
+    return loaded
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "func", None):
+        ap.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, OSError) as exc:
+        print(f"teleop {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+
+    sys.exit(main())

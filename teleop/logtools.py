@@ -1,0 +1,392 @@
+"""``teleop log info FILE`` / ``teleop log plot FILE``: read recordings, even ones cut short by a crash.
+
+Reading streams the records (no summary section or index needed), so a file whose writer was killed is
+read up to its last complete chunk; the torn tail is reported as "truncated, N messages recovered".
+
+Signal channel conventions (``Recorder.record_signals(channel, {...})``; every field optional, plots are
+drawn for whatever exists):
+
+* ``aerial/signals``: ``p_world`` (3) measured position [m], ``p_d_world`` (3) desired position [m],
+  ``w_filt_world`` (6) filtered interaction wrench [N, N m], ``thrust`` (6) rotor thrusts [N],
+  ``T_max`` (scalar) thrust limit [N]; also e.g. ``tilt`` (6) [rad], ``state`` (int), flags (bool).
+* ``master/signals``: ``xi_c`` (6) commanded twist [m/s, rad/s], ``w_ext_hat`` (6) estimated operator
+  wrench, ``w_feedback`` (6) rendered feedback wrench [N, N m].
+* Any other signal channel or field: one generic figure per channel, a subplot per numeric field.
+
+The ``plot_*`` functions take plain arrays (``t`` [s] of shape (N,), data of shape (N, k)) and write a
+PNG, so the demo and scenarios can reuse them without a recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import msgpack
+import numpy as np
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+__all__ = [
+    "ChannelInfo",
+    "LogScan",
+    "info",
+    "load_signals",
+    "plot",
+    "plot_pose",
+    "plot_series",
+    "plot_thrusts",
+    "plot_wrench",
+    "register",
+    "scan_log",
+]
+
+SIGNAL_KIND = "signals"
+_AXES = ("x", "y", "z")
+
+
+@dataclass
+class ChannelInfo:
+    topic: str
+    message_encoding: str
+    schema_name: str
+    kind: str  # "message" | "signals" | "" (not written by our Recorder)
+    count: int = 0
+    t_first_ns: int | None = None
+    t_last_ns: int | None = None
+
+
+@dataclass
+class LogScan:
+    path: Path
+    channels: dict[int, ChannelInfo] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # last record of each name
+    complete: bool = False  # footer reached (file closed properly)
+    error: str | None = None  # why reading stopped early
+
+    @property
+    def message_count(self) -> int:
+        return sum(c.count for c in self.channels.values())
+
+    @property
+    def dropped(self) -> int | None:
+        for name in ("omniteleop.recorder", "omniteleop.drops"):
+            if name in self.metadata:
+                return int(self.metadata[name].get("dropped_total", 0))
+        return None if not self.metadata else 0
+
+
+def decode(channel: Channel | ChannelInfo, data: bytes) -> Any:
+    """Decode one message payload by its channel's message encoding (msgpack or json)."""
+    if channel.message_encoding == "json":
+        return json.loads(data)
+    return msgpack.unpackb(data)
+
+
+def scan_log(path: str | Path, on_message: Callable[[ChannelInfo, Message], None] | None = None) -> LogScan:
+    """Stream every record of an MCAP file; tolerate a torn tail (reported in ``error``)."""
+    scan = LogScan(Path(path))
+    schemas: dict[int, Schema] = {}
+    with open(path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel) and rec.id not in scan.channels:  # summary repeats them
+                    sname = schemas[rec.schema_id].name if rec.schema_id in schemas else ""
+                    scan.channels[rec.id] = ChannelInfo(
+                        rec.topic, rec.message_encoding, sname, rec.metadata.get("omniteleop.kind", "")
+                    )
+                elif isinstance(rec, Message):
+                    ch = scan.channels[rec.channel_id]
+                    ch.count += 1
+                    if ch.t_first_ns is None or rec.log_time < ch.t_first_ns:
+                        ch.t_first_ns = rec.log_time
+                    if ch.t_last_ns is None or rec.log_time > ch.t_last_ns:
+                        ch.t_last_ns = rec.log_time
+                    if on_message is not None:
+                        on_message(ch, rec)
+                elif isinstance(rec, Metadata):
+                    scan.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Footer):
+                    scan.complete = True
+        except Exception as exc:  # EndOfFile, CRC mismatch, torn chunk, bad magic...
+            scan.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    return scan
+
+
+def load_signals(path: str | Path) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """All signal channels: ``{channel: (t [s] from the file's first message, {field: (N, ...) array})}``.
+
+    A field missing in some samples (or of varying length) is filled with NaN rows.
+    """
+    raw: dict[str, tuple[list[int], list[dict[str, Any]]]] = {}
+
+    def collect(ch: ChannelInfo, msg: Message) -> None:
+        if ch.kind == SIGNAL_KIND:
+            ts, rows = raw.setdefault(ch.topic, ([], []))
+            ts.append(msg.log_time)
+            rows.append(decode(ch, msg.data))
+
+    scan_log(path, collect)
+    t0 = min((ts[0] for ts, _ in raw.values() if ts), default=0)
+    return {
+        name: ((np.asarray(ts, dtype=np.float64) - t0) * 1e-9, _stack(rows))
+        for name, (ts, rows) in raw.items()
+    }
+
+
+def _stack(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for key in dict.fromkeys(k for r in rows for k in r):
+        vals = [r.get(key) for r in rows]
+        sample = next((v for v in vals if v is not None), None)
+        if isinstance(sample, str):
+            continue
+        width = np.shape(sample)
+        arr = np.full((len(vals), *width), np.nan)
+        for i, v in enumerate(vals):
+            if v is not None and np.shape(v) == width:
+                arr[i] = v
+        out[key] = arr
+    return out
+
+
+# ---- info ---------------------------------------------------------------------------------------------
+def info(path: str | Path, out: TextIO | None = None) -> LogScan:
+    """Print channels, message counts, time span, rates, drops and completeness; return the scan."""
+    out = out or sys.stdout
+    scan = scan_log(path)
+    firsts = [c.t_first_ns for c in scan.channels.values() if c.t_first_ns is not None]
+    lasts = [c.t_last_ns for c in scan.channels.values() if c.t_last_ns is not None]
+    span = (max(lasts) - min(firsts)) * 1e-9 if firsts else 0.0
+    print(f"file:      {scan.path}", file=out)
+    if scan.complete:
+        print(f"status:    complete, {scan.message_count} messages", file=out)
+    else:
+        print(f"status:    truncated, {scan.message_count} messages recovered ({scan.error})", file=out)
+    print(f"duration:  {span:.3f} s", file=out)
+    dropped = scan.dropped
+    drop_meta = scan.metadata.get("omniteleop.recorder") or scan.metadata.get("omniteleop.drops") or {}
+    print(f"dropped:   {'unknown' if dropped is None else dropped}", file=out)
+    rec_meta = scan.metadata.get("omniteleop.recording", {})
+    extra = {k: v for k, v in rec_meta.items() if k not in ("format_version", "started_unix_ns")}
+    if extra:
+        print("recording: " + ", ".join(f"{k}={v}" for k, v in sorted(extra.items())), file=out)
+    print(f"{'channel':<40} {'kind':<8} {'encoding':<8} {'count':>8} {'rate Hz':>9} {'dropped':>8}", file=out)
+    for ch in sorted(scan.channels.values(), key=lambda c: c.topic):
+        dt = ((ch.t_last_ns or 0) - (ch.t_first_ns or 0)) * 1e-9
+        rate = (ch.count - 1) / dt if ch.count > 1 and dt > 0 else 0.0
+        drops = drop_meta.get(f"dropped/{ch.topic}", "0")
+        print(
+            f"{ch.topic:<40} {ch.kind:<8} {ch.message_encoding:<8} {ch.count:>8} {rate:>9.1f} {drops:>8}",
+            file=out,
+        )
+    return scan
+
+
+# ---- plots --------------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    _plt().close(fig)
+    return path
+
+
+def plot_series(
+    t: np.ndarray,
+    y: np.ndarray,
+    path: str | Path,
+    *,
+    labels: Sequence[str] | None = None,
+    title: str = "",
+    ylabel: str = "",
+    ref: np.ndarray | None = None,
+    legend: tuple[str, str] = ("actual", "desired"),
+) -> Path:
+    """One subplot per column of ``y`` (N, k); optional dashed ``ref`` of the same shape; legend names."""
+    plt = _plt()
+    y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    k = y.shape[1]
+    fig, axes = plt.subplots(k, 1, sharex=True, figsize=(8, 1.6 + 1.4 * k), squeeze=False)
+    for i, ax in enumerate(axes[:, 0]):
+        ax.plot(t, y[:, i], lw=1.0, label=legend[0] if ref is not None else None)
+        if ref is not None:
+            ax.plot(t, np.asarray(ref, dtype=float).reshape(len(t), -1)[:, i], "--", lw=1.0, label=legend[1])
+        ax.set_ylabel(labels[i] if labels and i < len(labels) else f"{ylabel}[{i}]")
+        ax.grid(True, alpha=0.3)
+    if ref is not None:
+        axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def plot_pose(
+    t: np.ndarray, p: np.ndarray, p_d: np.ndarray, path: str | Path, *, title: str = "position"
+) -> Path:
+    """Measured vs desired position (N, 3) [m]."""
+    return plot_series(t, p, path, ref=p_d, labels=[f"{a} [m]" for a in _AXES], title=title)
+
+
+def plot_wrench(
+    t: np.ndarray,
+    w: np.ndarray,
+    path: str | Path,
+    *,
+    w_ref: np.ndarray | None = None,
+    legend: tuple[str, str] = ("w", "w_ref"),
+    title: str = "wrench",
+) -> Path:
+    """Wrench (N, 6) [N, N m] = force (3) then torque (3); optional second wrench ``w_ref`` dashed."""
+    labels = ["fx [N]", "fy [N]", "fz [N]", "tx [N m]", "ty [N m]", "tz [N m]"]
+    return plot_series(t, w, path, ref=w_ref, labels=labels, title=title, legend=legend)
+
+
+def plot_thrusts(
+    t: np.ndarray,
+    thrust: np.ndarray,
+    T_max: float | np.ndarray,
+    path: str | Path,
+    *,
+    title: str = "rotor thrusts",
+) -> Path:
+    """All rotor thrusts (N, n) on one axis with the limit ``T_max`` (scalar or (N,)) and zero."""
+    plt = _plt()
+    thrust = np.asarray(thrust, dtype=float).reshape(len(t), -1)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i in range(thrust.shape[1]):
+        ax.plot(t, thrust[:, i], lw=1.0, label=f"T{i + 1}")
+    ax.plot(
+        t, np.broadcast_to(np.asarray(T_max, dtype=float).reshape(-1), len(t)), "k--", lw=1.2, label="T_max"
+    )
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set(xlabel="t [s]", ylabel="thrust [N]", title=title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    return _save(fig, path)
+
+
+def _numeric(fields: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: v for k, v in fields.items() if v.ndim <= 2 and v.size and np.isfinite(v).any()}
+
+
+def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
+    """Draw the standard plots for whatever signal channels/fields the recording has; return the PNGs."""
+    out_dir = Path(out_dir)
+    pngs: list[Path] = []
+    for name, (t, fields) in load_signals(path).items():
+        f = _numeric(fields)
+        stem = name.replace("/", "_")
+        used: set[str] = set()
+        if "p_world" in f and "p_d_world" in f:
+            pngs.append(plot_pose(t, f["p_world"], f["p_d_world"], out_dir / f"{stem}_pose.png"))
+            used |= {"p_world", "p_d_world"}
+        for key in ("w_filt_world", "w_feedback", "w_ext_hat"):
+            if key in f and key not in used:
+                other = "w_ext_hat" if key == "w_feedback" and "w_ext_hat" in f else None
+                pngs.append(
+                    plot_wrench(
+                        t,
+                        f[key],
+                        out_dir / f"{stem}_{key}.png",
+                        w_ref=f[other] if other else None,
+                        legend=(key, other or ""),
+                        title=key if not other else f"{key} vs {other}",
+                    )
+                )
+                used |= {key} | ({other} if other else set())
+        if "thrust" in f:
+            T_max = f["T_max"] if "T_max" in f else np.full(len(t), np.nan)
+            T_max = T_max.reshape(len(t), -1)[:, 0]
+            pngs.append(plot_thrusts(t, f["thrust"], T_max, out_dir / f"{stem}_thrust.png"))
+            used |= {"thrust", "T_max"}
+        if "xi_c" in f:
+            pngs.append(
+                plot_series(
+                    t,
+                    f["xi_c"],
+                    out_dir / f"{stem}_xi_c.png",
+                    title="commanded twist xi_c",
+                    labels=["vx", "vy", "vz", "wx", "wy", "wz"],
+                )
+            )
+            used.add("xi_c")
+        rest = {k: v for k, v in f.items() if k not in used}
+        if rest:
+            pngs.append(_plot_generic(t, rest, out_dir / f"{stem}_other.png", title=name))
+    return pngs
+
+
+def _plot_generic(
+    t: np.ndarray, fields: dict[str, np.ndarray], path: Path, *, title: str, max_fields: int = 12
+) -> Path:
+    plt = _plt()
+    items = list(fields.items())[:max_fields]
+    fig, axes = plt.subplots(len(items), 1, sharex=True, figsize=(8, 1.6 + 1.4 * len(items)), squeeze=False)
+    for ax, (key, v) in zip(axes[:, 0], items, strict=True):
+        ax.plot(t, v.reshape(len(t), -1), lw=1.0)
+        ax.set_ylabel(key)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+# ---- CLI ----------------------------------------------------------------------------------------------
+def _cmd_info(args: argparse.Namespace) -> int:
+    scan = info(args.file)
+    return 0 if scan.complete or scan.message_count else 1
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    src = Path(args.file)
+    out_dir = Path(args.out) if args.out else src.with_name(src.stem + "_plots")
+    pngs = plot(args.file, out_dir)
+    for p in pngs:
+        print(p)
+    if not pngs:
+        print("no signal channels to plot", file=sys.stderr)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``log info FILE`` and ``log plot FILE [--out DIR]``; each sets ``func(args) -> exit code``."""
+    p = subparsers.add_parser("log", help="inspect and plot MCAP recordings")
+    sub = p.add_subparsers(dest="log_command", required=True)
+    pi = sub.add_parser("info", help="channels, counts, rates, drops, truncation")
+    pi.add_argument("file")
+    pi.set_defaults(func=_cmd_info)
+    pp = sub.add_parser("plot", help="standard PNG plots of the signal channels")
+    pp.add_argument("file")
+    pp.add_argument("--out", default=None, help="output directory (default: FILE_plots/ next to FILE)")
+    pp.set_defaults(func=_cmd_plot)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Standalone entry (``python -m teleop.logtools info FILE``) until the umbrella CLI wires it in."""
+    parser = argparse.ArgumentParser(prog="teleop")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["log", *(argv if argv is not None else sys.argv[1:])])
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

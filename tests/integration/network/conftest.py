@@ -1,0 +1,36 @@
+"""Fixtures for network tests: namespace capability check and UDP probe helpers."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from teleop.netem import Network, can_use_netns
+
+PROBE = [sys.executable, "-m", "teleop.netem.probe"]
+ECHO_PORT = 9000
+
+
+@pytest.fixture(scope="session")
+def netns_ok() -> None:
+    ok, reason = can_use_netns()
+    if not ok:
+        pytest.skip(f"cannot emulate hosts with namespaces here: {reason}")
+
+
+def start_echo(net: Network, host: str = "b", port: int = ECHO_PORT) -> subprocess.Popen:
+    """UDP echo server inside `host`; returns once it is bound. Killed by the network teardown."""
+    proc = getattr(net, host).popen([*PROBE, "echo", "--port", str(port)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "READY"
+    return proc
+
+
+def udp_ping(net: Network, dest: str, *, src: str = "a", count: int = 100, interval: float = 0.01,
+             size: int = 64, wait: float = 0.5, port: int = ECHO_PORT) -> dict:
+    """Run the probe client in `src` against `dest` (an address) and return its JSON result."""
+    args = [*PROBE, "ping", "--host", dest, "--port", str(port), "--count", str(count),
+            "--interval", str(interval), "--size", str(size), "--wait", str(wait)]
+    return json.loads(getattr(net, src).run(args).stdout)

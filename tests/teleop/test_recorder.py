@@ -1,0 +1,160 @@
+"""Recorder: round trip, array snapshots, counted drops, periodic flush, write errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from teleop.config import ConfigError, from_dict
+from teleop.logtools import decode, load_signals, scan_log
+from teleop.recorder import PERMISSIVE_SCHEMA, Recorder, RecorderConfig
+
+TWIST = "omniteleop/v1/cmd/twist"
+WRENCH = "omniteleop/v1/feedback/wrench"
+TWIST_SCHEMA = {"title": "TwistCommand", "type": "object", "properties": {"seq": {"type": "integer"}}}
+
+
+def _record_sample(rec: Recorder, n: int = 50):
+    sent = []
+    for i in range(n):
+        t = 1_700_000_000_000_000_000 + i * 5_000_000
+        payload = msgpack.packb({"seq": i, "xi_world": [0.1 * i] * 6})
+        rec.record_message(TWIST, payload, t)
+        rec.record_message(WRENCH, msgpack.packb({"seq": i}), t + 1)
+        rec.record_signals(
+            "aerial/signals",
+            {"p_world": np.array([i, 2.0 * i, math.nan]), "T_max": 10.0, "hold": i % 2 == 0, "state": 3},
+            t,
+        )
+        sent.append((t, payload))
+    return sent
+
+
+@pytest.mark.parametrize("encoding", ["msgpack", "json"])
+def test_round_trip_messages_and_signals(tmp_path, encoding):
+    path = tmp_path / "rt.mcap"
+    cfg = RecorderConfig(signal_encoding=encoding)
+    with Recorder(path, cfg, schemas={TWIST: TWIST_SCHEMA}, metadata={"station": "aerial"}) as rec:
+        sent = _record_sample(rec)
+    assert rec.stats().written == 150 and rec.stats().dropped == 0
+
+    with open(path, "rb") as fh:  # the stock mcap reader (seeking, uses the summary)
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 150
+        got = {}
+        for schema, channel, msg in reader.iter_messages():
+            got.setdefault(channel.topic, []).append((schema, channel, msg))
+    twist = got[TWIST]
+    assert [(m.log_time, m.data) for _, _, m in twist] == sent
+    schema, channel, _ = twist[0]
+    assert channel.message_encoding == "msgpack" and schema.encoding == "jsonschema"
+    assert json.loads(schema.data) == TWIST_SCHEMA and schema.name == "TwistCommand"
+    assert json.loads(got[WRENCH][0][0].data) == PERMISSIVE_SCHEMA  # fallback schema
+    sschema, schannel, smsg = got["aerial/signals"][3]
+    assert schannel.message_encoding == encoding and schannel.metadata["omniteleop.kind"] == "signals"
+    props = json.loads(sschema.data)["properties"]
+    assert props["p_world"]["type"] == "array" and props["hold"]["type"] == "boolean"
+    value = decode(schannel, smsg.data)
+    assert value["p_world"][:2] == [3.0, 6.0] and value["hold"] is False and value["state"] == 3
+    if encoding == "msgpack":  # msgpack keeps NaN
+        assert math.isnan(value["p_world"][2])
+
+    t, fields = load_signals(path)["aerial/signals"]
+    assert t.shape == (50,) and t[0] == 0.0 and t[-1] == pytest.approx(49 * 0.005)
+    np.testing.assert_array_equal(fields["p_world"][:, 1], 2.0 * np.arange(50))
+    assert fields["p_world"].shape == (50, 3) and np.isnan(fields["p_world"][:, 2]).all()
+
+    scan = scan_log(path)
+    assert scan.complete and scan.error is None and scan.dropped == 0
+    assert scan.metadata["omniteleop.recording"]["station"] == "aerial"
+    assert scan.metadata["omniteleop.recorder"]["complete"] == "true"
+
+
+def test_arrays_are_snapshotted_at_enqueue(tmp_path):
+    buf = np.zeros(3)
+    with Recorder(tmp_path / "s.mcap") as rec:
+        for i in range(5):
+            buf[:] = i  # a core reusing its output buffer
+            rec.record_signals("x/signals", {"v": buf}, 1000 + i)
+    _, fields = load_signals(tmp_path / "s.mcap")["x/signals"]
+    np.testing.assert_array_equal(fields["v"][:, 0], np.arange(5.0))
+
+
+class _GatedRecorder(Recorder):
+    """The writer thread waits for a gate: makes the queue-full case deterministic."""
+
+    gate: threading.Event
+
+    def _run(self) -> None:
+        self.gate.wait()
+        super()._run()
+
+
+def test_full_queue_drops_are_counted_and_written_to_the_file(tmp_path):
+    path = tmp_path / "drops.mcap"
+    _GatedRecorder.gate = threading.Event()
+    rec = _GatedRecorder(path, RecorderConfig(queue_size=10))
+    accepted = [rec.record_message(TWIST, b"\x80", i) for i in range(60)]
+    accepted += [rec.record_signals("aerial/signals", {"a": 1.0}, i) for i in range(40)]
+    assert accepted.count(True) == 10
+    st = rec.stats()
+    assert st.dropped == 90 and rec.dropped == 90
+    assert st.dropped_by_channel == {TWIST: 50, "aerial/signals": 40}
+    _GatedRecorder.gate.set()
+    final = rec.close()
+    assert final.written == 10 and final.dropped == 90
+    scan = scan_log(path)
+    assert scan.message_count == 10 and scan.dropped == 90
+    assert scan.metadata["omniteleop.recorder"][f"dropped/{TWIST}"] == "50"
+
+
+def test_records_after_close_are_counted_as_drops(tmp_path):
+    rec = Recorder(tmp_path / "c.mcap")
+    rec.close()
+    assert rec.record_message(TWIST, b"\x80") is False
+    assert rec.record_signals("a/signals", {"x": 1.0}) is False
+    assert rec.stats().dropped == 2
+    assert rec.close().dropped == 2  # idempotent
+
+
+def test_file_is_flushed_while_recording(tmp_path):
+    path = tmp_path / "live.mcap"
+    with Recorder(path, RecorderConfig(flush_interval_s=0.2)) as rec:
+        for i in range(20):
+            rec.record_message(TWIST, b"\x80", i)
+        deadline = time.monotonic() + 20.0
+        scan = scan_log(path)
+        while scan.message_count < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+            scan = scan_log(path)
+        assert scan.message_count == 20  # readable before close, without a summary
+        assert not scan.complete
+        assert rec.stats().flushes >= 1
+
+
+def test_write_error_stops_recording_counts_drops_and_never_raises(tmp_path):
+    rec = Recorder(tmp_path / "err.mcap")
+    rec.record_signals("bad/signals", {"x": object()}, 1)  # not serialisable
+    deadline = time.monotonic() + 20.0
+    while rec.stats().error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    rec.record_signals("bad/signals", {"x": 1.0}, 2)
+    st = rec.close()
+    assert st.error and "TypeError" in st.error
+    assert st.dropped == 2 and st.written == 0
+
+
+def test_config_validation():
+    assert from_dict(RecorderConfig, {"queue_size": 100}).queue_size == 100
+    with pytest.raises(ConfigError):
+        from_dict(RecorderConfig, {"flush_interval_s": 5.0})  # would lose more than 1 s on a crash
+    with pytest.raises(ConfigError):
+        from_dict(RecorderConfig, {"compression": "gzip"})
