@@ -25,6 +25,22 @@ Vec6 = tuple[float, float, float, float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
 
 
+# tight tolerances so that the generic path agrees with the closed form to ~1e-8
+SOLVER_OPTIONS = {
+    "clarabel": {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "tol_ktratio": 1e-9},
+}
+SPARSE_SOLVERS = {"clarabel", "osqp", "scs", "ecos", "highs", "piqp", "proxqp", "qpalm", "gurobi", "mosek"}
+
+
+def qp_matrix(M: np.ndarray, solver: str):
+    """Dense matrix as the solver prefers it (CSC for sparse back-ends, avoiding conversion warnings)."""
+    if solver in SPARSE_SOLVERS:
+        from scipy import sparse
+
+        return sparse.csc_matrix(M)
+    return M
+
+
 @dataclass(frozen=True)
 class InteractionFilterParams:
     e_p_max: tuple[float, float, float] = field(
@@ -95,6 +111,7 @@ class InteractionFilter:
                 self._Gm[2 * i + 1, i], self._Gm[2 * i + 1, 7 + 2 * i] = -1.0, -1.0  # -v <= -L + d^+
             self._Gm[6, 12] = -1.0
             self._lb = np.concatenate([np.full(6, -np.inf), np.zeros(7)])
+            self._opts = SOLVER_OPTIONS.get(p.solver, {})
 
     def bounds(self, p, v, p_d):
         """(L, U): eq. (16) bounds on v_1 with zero slack."""
@@ -142,7 +159,10 @@ class InteractionFilter:
         r = self.result
         r.status = "ok"
         try:
-            z = qpsolvers.solve_qp(self._P, self._q, self._Gm, self._h, lb=self._lb, solver=self.params.solver)
+            z = qpsolvers.solve_qp(
+                qp_matrix(self._P, self.params.solver), self._q, qp_matrix(self._Gm, self.params.solver),
+                self._h, lb=self._lb, solver=self.params.solver, **self._opts
+            )
         except Exception as exc:  # a failed solve is data, not an exception in the loop
             z, r.status = None, f"error: {type(exc).__name__}"
         if z is None or not np.all(np.isfinite(z)):

@@ -27,10 +27,13 @@ i.e. keep the current desired acceleration); it is always finite and nothing rai
 
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from aerial_station.interaction_filter import SOLVER_OPTIONS, qp_matrix
 from teleop.config import doc
 
 Vec6 = tuple[float, float, float, float, float, float]
@@ -45,7 +48,7 @@ class SaturationFilterParams:
     T_c1: float = field(default=0.005, metadata=doc("nominal-acceleration time constant T_c1 [s]"))
     T_c2: float = field(default=0.005, metadata=doc("nominal-jerk time constant T_c2 [s]"))
     dt: float = field(default=0.005, metadata=doc("control period for the discrete-time guard [s]"))
-    guard_cuts: int = field(default=4, metadata=doc("cutting-plane rounds of the discrete guard (0: off)"))
+    guard_cuts: int = field(default=8, metadata=doc("cutting-plane rounds of the discrete guard (0: off)"))
     solver: str = field(default="fast", metadata=doc('"fast" (check + DAQP) or a qpsolvers solver name'))
 
     def __post_init__(self) -> None:
@@ -120,30 +123,46 @@ class SaturationFilter:
         return self._Tn
 
     def _qp(self, m: int):
+        """Solve rows [:m]. The jerk is scaled to O(1) and rows normalised (paper rows ~1e2, guard cuts
+        ~1e-2), so that absolute solver tolerances mean the same thing for every row and back-end."""
         C, d = self.C_all[:m], self.d_all[:m]
-        if self.params.solver == "fast":
+        sv = self.params.solver
+        sc = max(1.0, float(np.abs(self.f / self.Ws).max()))
+        rn = np.sqrt(np.einsum("ij,ij->i", C, C))
+        np.maximum(rn, 1e-12, out=rn)
+        Cs = C * (sc / rn)[:, None]
+        ds = d / rn
+        fs = self.f / sc
+        if sv == "fast":
             import daqp
 
-            x, _, flag, _ = daqp.solve(self.H, self.f, C, d, self._blower[:m], self._sense[:m])
-            return (x, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
+            y, _, flag, _ = daqp.solve(self.H, fs, Cs, ds, self._blower[:m], self._sense[:m])
+            return (sc * y, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
         import qpsolvers
 
-        return qpsolvers.solve_qp(self.H, self.f, C, d, solver=self.params.solver), "ok"
+        opts = SOLVER_OPTIONS.get(sv, {})
+        args = (qp_matrix(self.H, sv), fs, qp_matrix(Cs, sv), ds)
+        with warnings.catch_warnings():  # a stalled solve is reported through the result, not warnings
+            warnings.simplefilter("ignore")
+            y = qpsolvers.solve_qp(*args, solver=sv, **opts)
+            if y is None and opts:  # tight tolerances can stall an interior-point method: retry at defaults
+                y = qpsolvers.solve_qp(*args, solver=sv)
+        return (None if y is None else sc * y), "ok"
 
-    def _add_cuts(self, A, T, jerk, m: int) -> tuple[int, float]:
-        """Append tangent cuts for rotors predicted outside their disk; returns (rows, max violation)."""
+    def _excess(self, A, T, jerk) -> np.ndarray:
+        """||T_i + dt A_i jerk|| - r_i per rotor (> 0: outside the discrete-CBF disk)."""
         Tn = self.predicted(A, T, jerk)
-        norms = np.sqrt(np.einsum("ik,ik->i", Tn, Tn))
-        excess = norms - self.r
-        worst = float(excess.max())
-        if m + self.n > self.C_all.shape[0]:
-            return m, worst
+        return np.sqrt(np.einsum("ik,ik->i", Tn, Tn)) - self.r
+
+    def _add_cuts(self, A, T, excess, m: int) -> int:
+        """Append the tangent cut n^T (T_i + dt A_i j) <= r_i for every rotor outside its disk."""
+        Tn = self._Tn
         for i in np.flatnonzero(excess > 1e-9 * (1.0 + self.r)):
-            nvec = Tn[i] / norms[i]
-            self.C_all[m] = self.params.dt * (nvec @ A[i])  # n^T (T_i + dt A_i j) <= r_i
+            nvec = Tn[i] / np.sqrt(Tn[i] @ Tn[i])
+            self.C_all[m] = self.params.dt * (nvec @ A[i])
             self.d_all[m] = self.r[i] - nvec @ T[i]
             m += 1
-        return m, worst
+        return m
 
     def solve(self, jerk_nom, A, T, T_max, jerk_fallback=None) -> SaturationResult:
         self.constraints(A, T, T_max)
@@ -152,8 +171,8 @@ class SaturationFilter:
         np.multiply(-self.Ws, jerk_nom, out=self.f)
         m = self.n
         x = jerk_nom
+        r.guard_violation = 0.0
         for rnd in range(p.guard_cuts + 1):
-            m_prev = m
             if rnd > 0 or np.any(self.C @ x > self.d):
                 try:
                     x, r.status = self._qp(m)
@@ -162,11 +181,12 @@ class SaturationFilter:
                 if x is None or not np.all(np.isfinite(x)):
                     return self._fail(jerk_fallback, m)
             if p.guard_cuts == 0:
-                r.guard_violation = 0.0
                 break
-            m, r.guard_violation = self._add_cuts(A, T, x, m)
-            if m == m_prev:
+            excess = self._excess(A, T, x)
+            r.guard_violation = max(float(excess.max()), 0.0)
+            if rnd == p.guard_cuts or r.guard_violation <= 1e-9 * (1.0 + float(self.r.max())):
                 break
+            m = self._add_cuts(A, T, excess, m)
         self.jerk[:] = x
         r.feasible, r.n_constraints = True, m
         r.active = bool(np.any(np.abs(self.jerk - jerk_nom) > 1e-9 * (1.0 + np.abs(jerk_nom))))

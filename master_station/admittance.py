@@ -29,15 +29,21 @@ from teleop.config import doc
 @dataclass(frozen=True)
 class AdmittanceParams:
     mass_t: tuple[float, float, float] = field(default=(1.0, 1.0, 1.0), metadata=doc("M_t diagonal [kg]"))
-    damping_t: tuple[float, float, float] = field(default=(12.6, 12.6, 12.6), metadata=doc("C_t diagonal [N s/m]"))
-    stiffness_t: tuple[float, float, float] = field(default=(40.0, 40.0, 40.0), metadata=doc("P_t diagonal [N/m]"))
+    damping_t: tuple[float, float, float] = field(
+        default=(12.6, 12.6, 12.6), metadata=doc("C_t diagonal [N s/m]")
+    )
+    stiffness_t: tuple[float, float, float] = field(
+        default=(40.0, 40.0, 40.0), metadata=doc("P_t diagonal [N/m]")
+    )
     inertia_r: tuple[float, float, float] = field(
         default=(0.025, 0.025, 0.025), metadata=doc("M_r diagonal [kg m^2]")
     )
     damping_r: tuple[float, float, float] = field(
         default=(0.316, 0.316, 0.316), metadata=doc("C_r diagonal [N m s/rad]")
     )
-    stiffness_r: tuple[float, float, float] = field(default=(1.0, 1.0, 1.0), metadata=doc("P_r diagonal [N m/rad]"))
+    stiffness_r: tuple[float, float, float] = field(
+        default=(1.0, 1.0, 1.0), metadata=doc("P_r diagonal [N m/rad]")
+    )
     max_offset: float = field(default=0.15, metadata=doc("bound on ||p_d - p_0|| [m]"))
     max_angle: float = field(default=0.8, metadata=doc("bound on the angle of R_0^T R_d [rad]"))
 
@@ -60,7 +66,9 @@ class Admittance:
         self.R_d = self.R0.copy()  # desired orientation R_d
         self.om_d = np.zeros(3)  # Om_d, in the desired handle frame [rad/s]
         self.e_R = np.zeros(3)  # e_R^[ee] (eq. 9)
-        self._X = np.eye(3)
+        self._X = np.eye(3)  # R0^T R_d
+        self._dp = np.zeros(3)
+        self._cos_max = float(np.cos(params.max_angle))
 
     def reset(self, p: np.ndarray | None = None, R: np.ndarray | None = None) -> None:
         """Re-anchor the state at rest at (p, R) (default: neutral)."""
@@ -73,26 +81,33 @@ class Admittance:
     def step(self, wrench_O: np.ndarray, dt: float) -> None:
         """Advance eq. 9 by dt under w = w_ext_hat + w_filt = [f; tau], both in O."""
         # translation
-        acc = wrench_O[:3] - self.c_t * self.v_d - self.k_t * (self.p_d - self.p0)
-        self.v_d += dt * self.inv_m_t * acc
-        self.p_d += dt * self.v_d
-        dp = self.p_d - self.p0
+        pr, p, v = self.params, self.p_d, self.v_d
+        dp = self._dp
+        np.subtract(p, self.p0, out=dp)
+        acc = wrench_O[:3] - self.c_t * v - self.k_t * dp
+        acc *= dt * self.inv_m_t
+        v += acc
+        p += dt * v
+        np.subtract(p, self.p0, out=dp)
         n = float(np.sqrt(dp @ dp))
-        if n > self.params.max_offset:
+        if n > pr.max_offset:  # workspace bound
             u = dp / n
-            self.p_d[:] = self.p0 + self.params.max_offset * u
-            self.v_d -= max(float(self.v_d @ u), 0.0) * u
+            p[:] = self.p0 + pr.max_offset * u
+            v -= max(float(v @ u), 0.0) * u
         # rotation, torque mapped into the desired handle frame
-        tau_B = self.R_d.T @ wrench_O[3:]
-        self.om_d += dt * self.inv_m_r * (tau_B - self.c_r * self.om_d - self.k_r * self.e_R)
-        self.R_d[:] = self.R_d @ pin.exp3(dt * self.om_d)
-        rv = pin.log3(self.R0.T @ self.R_d)
-        ang = float(np.sqrt(rv @ rv))
-        if ang > self.params.max_angle:
-            u = rv / ang
-            self.R_d[:] = self.R0 @ pin.exp3(self.params.max_angle * u)
-            self.om_d -= max(float(self.om_d @ u), 0.0) * u
+        om = self.om_d
+        dom = self.R_d.T @ wrench_O[3:] - self.c_r * om - self.k_r * self.e_R
+        dom *= dt * self.inv_m_r
+        om += dom
+        np.dot(self.R_d, pin.exp3(dt * om), out=self._X)
+        self.R_d[:] = self._X
         self._update_error()
+        if 0.5 * (np.trace(self._X) - 1.0) < self._cos_max:  # angle of R0^T R_d beyond the bound
+            rv = pin.log3(self._X)
+            u = rv / float(np.sqrt(rv @ rv))
+            self.R_d[:] = self.R0 @ pin.exp3(pr.max_angle * u)
+            om -= max(float(om @ u), 0.0) * u
+            self._update_error()
 
     def _update_error(self) -> None:
         # e_R = 1/2 (R0^T R_d - R_d^T R0)^vee, as teleop.lie.attitude_error(R_d, R0), inlined

@@ -12,13 +12,15 @@ Engagement states: HOMING -> IDLE <-> ENGAGED, FAULT.
           starts here, re-anchored at the measured pose, so power-up never yanks the arm.
   IDLE:   the handle is compliant (admittance active, no feedback) but xi_c = 0.
   ENGAGED: xi_c from eq. 10; entered only on request with the *measured* handle within the
-          neutral tolerance (otherwise ``engage_blocked``). Disengaging is the clutch.
+          neutral tolerance (otherwise ``engage_blocked``; a request that stays asserted engages
+          once the handle is back within tolerance). Disengaging is the clutch.
   FAULT:  device unhealthy or non-finite state: zero torque, zero twist, until it is healthy again
           (then HOMING).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,7 +31,7 @@ from teleop.protocols import JointState
 
 from .admittance import Admittance, AdmittanceParams
 from .arm_model import ArmModel, ArmModelParams, load_pin_model
-from .command import CommandMap, CommandParams, rotation_from_rpy_deg
+from .command import MODES, CommandMap, CommandParams, rotation_from_rpy_deg
 from .feedback_intake import FeedbackIntake, FeedbackParams
 from .ik import DlsIK, IKParams
 from .joint_control import JointControlParams, JointPD
@@ -81,6 +83,7 @@ class MasterOutput:
     mode: str = "position"
     engage_blocked: bool = False  # last engage request refused (handle not at neutral / not idle)
     feedback_scale: float = 0.0  # staleness ramp in [0, 1]
+    mode_rejected: bool = False  # last mode request was not one of MODES (mode unchanged)
 
 
 class MasterCore:
@@ -107,8 +110,13 @@ class MasterCore:
         self._dq_des = np.zeros(n)
         self._started = False
         self.out = MasterOutput(
-            tau=self.joint.tau, xi_c=self.command.xi_c, w_ext_hat=self.observer.w_ext,
-            w_feedback=self.feedback.w_O, e_ee=np.zeros(6), q_des=self.ik.q, p_ee=self.dyn.p_ee,
+            tau=self.joint.tau,
+            xi_c=self.command.xi_c,
+            w_ext_hat=self.observer.w_ext,
+            w_feedback=self.feedback.w_O,
+            e_ee=np.zeros(6),
+            q_des=self.ik.q,
+            p_ee=self.dyn.p_ee,
             mode=self.command.mode,
         )
 
@@ -153,8 +161,19 @@ class MasterCore:
         """One device period. ``engage``: True/False request (None = unchanged); ``mode``: switch."""
         out = self.out
         if mode is not None and mode != self.command.mode:
-            self.set_mode(mode)
-        if not js.healthy or not (np.all(np.isfinite(js.q)) and np.all(np.isfinite(js.dq))):
+            if mode in MODES:
+                self.set_mode(mode)
+                out.mode_rejected = False
+            else:  # the 1 kHz path never raises: keep the current mode, flag it
+                out.mode_rejected = True
+        n = self.dyn.nv
+        if (
+            not js.healthy
+            or js.q.shape != (n,)
+            or js.dq.shape != (n,)
+            or js.tau.shape != (n,)
+            or not math.isfinite(float(js.q.sum() + js.dq.sum() + js.tau.sum()))
+        ):
             return self._fault()
         if out.state == FAULT or not self._started:
             self._restart(js.q)

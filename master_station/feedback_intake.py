@@ -2,7 +2,8 @@
 
 - A sample is ``(w_world, age)``: the newest feedback wrench [f; tau] in W and how old it is [s].
   ``None`` means "nothing new": the stored sample keeps ageing by the period.
-- Non-finite (or wrongly shaped) samples are rejected, counted, and treated as missing.
+- Non-finite (or wrongly shaped) samples are rejected, counted, and treated as missing. A sample
+  with a non-finite or negative age (``inf`` = nothing ever received) is missing, not counted.
 - Age <= timeout: full value. Age > timeout: scaled by 1 - (age - timeout) / ramp_time, reaching
   zero after ``ramp_time`` and staying there (never keeps pushing the last value).
 - The force and torque norms are clamped to what the hand may feel (direction kept), and the
@@ -11,6 +12,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,7 +53,10 @@ class FeedbackIntake:
         accepted = False
         if w_world is not None:
             w = np.asarray(w_world, dtype=float)
-            if w.shape == (6,) and np.all(np.isfinite(w)) and np.isfinite(age) and age >= 0.0:
+            if not (math.isfinite(age) and age >= 0.0):
+                pass  # no valid stamp (e.g. inf = never received): missing, not malformed
+            # a sum is finite iff every element is (huge finite values overflowing are rejected too)
+            elif w.shape == (6,) and math.isfinite(float(w.sum())):
                 self.w_world[:] = w
                 self.age = float(age)
                 accepted = True

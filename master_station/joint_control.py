@@ -34,7 +34,9 @@ class JointControlParams:
     )
     ext_comp: float = field(
         default=1.0,
-        metadata=doc("fraction of the observer residual r cancelled in tau (disturbance-observer feed-forward) [-]"),
+        metadata=doc(
+            "fraction of the observer residual r cancelled in tau (disturbance-observer feed-forward) [-]"
+        ),
     )
     tau_scale: float = field(
         default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]")
@@ -57,8 +59,12 @@ class JointPD:
         self.kp = np.asarray(params.kp, dtype=float)
         self.kd = np.asarray(params.kd, dtype=float)
         self.tau_max = params.tau_scale * np.asarray(tau_max, dtype=float)
-        self.b = params.friction_ff * (np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous))
-        self.fc = params.friction_ff * (np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb))
+        self.b = params.friction_ff * (
+            np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous)
+        )
+        self.fc = params.friction_ff * (
+            np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb)
+        )
         self.eps = friction_eps
         self.tau = np.zeros(n)  # commanded joint torque tau^[jnt] [N m]
         self.saturated = np.zeros(n, dtype=bool)

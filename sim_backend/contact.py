@@ -2,7 +2,9 @@
 
 A contact point is a sphere (centre P_i, radius r_i). Against a surface with outward normal n and
 penetration delta > 0: F_n = max(0, k delta - c v_n) along n (damping only pushes, never pulls),
-F_t = -mu F_n v_t / sqrt(|v_t|^2 + v_s^2) (Coulomb, smoothed below the slip velocity v_s).
+F_t = -mu F_n v_t / sqrt(|v_t|^2 + v_s^2) (Coulomb, smoothed below the slip velocity v_s; v_s grows
+with F_n so the stick-phase slope mu F_n / v_s stays below ``friction_damping_max`` and the explicit
+1 kHz step stays stable).
 Surfaces: half-spaces (floor, walls) and axis-aligned solid boxes (obstacles).
 """
 
@@ -65,8 +67,10 @@ class SurfaceSet:
         if fn <= 0.0:
             return np.zeros(3)
         vt = v - vn * normal
-        slip = np.sqrt(vt @ vt + c.slip_velocity**2)
-        return fn * normal - (c.friction * fn / slip) * vt
+        mu_fn = c.friction * fn
+        v_s = max(c.slip_velocity, mu_fn / c.friction_damping_max)  # keep the stick slope stable
+        slip = np.sqrt(vt @ vt + v_s * v_s)
+        return fn * normal - (mu_fn / slip) * vt
 
 
 def _box_normal_depth(q: np.ndarray, h: np.ndarray, r: float) -> tuple[np.ndarray, float]:

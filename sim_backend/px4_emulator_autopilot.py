@@ -84,9 +84,9 @@ class Autopilot:
     def set_mode(self, main: int, sub: int, t: float) -> tuple[int, str]:
         if main == mp.MAIN_OFFBOARD:
             if not self.stream_live(t):
-                return MAV_RESULT_TEMPORARILY_REJECTED, "Offboard mode refused: no offboard setpoint stream"
+                return MAV_RESULT_TEMPORARILY_REJECTED, "Offboard refused: no setpoint stream"
         elif (main, sub) not in HOLD_MODES | LAND_MODES:
-            return MAV_RESULT_UNSUPPORTED, f"Mode {mp.mode_name(main, sub)} not supported by the emulator"
+            return MAV_RESULT_UNSUPPORTED, f"Mode {mp.mode_name(main, sub)} not supported"
         self._enter(main, sub, "commanded")
         return MAV_RESULT_ACCEPTED, ""
 
@@ -126,7 +126,7 @@ class Autopilot:
         loss_t = float(self.params["COM_OF_LOSS_T"])
         if self.main == mp.MAIN_OFFBOARD and t - self._sp_t > loss_t:
             act = int(self.params["COM_OBL_RC_ACT"])
-            self.statustext.append((4, f"Failsafe: offboard signal lost for {loss_t:.1f} s (COM_OBL_RC_ACT={act})"))
+            self.statustext.append((4, f"Failsafe: offboard lost, COM_OBL_RC_ACT={act}"))
             if act in (6, 7):
                 self._set_armed(False, "offboard loss: " + ("terminate" if act == 6 else "disarm"))
                 self._enter(mp.MAIN_POSCTL, 0, "offboard loss")

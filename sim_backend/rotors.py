@@ -75,20 +75,22 @@ class ActuatorBank:
         s.last_clipped_mask = tuple(bool(m) for m in self._mask)
         np.clip(self._buf, self.T_min, self.T_max, out=self.thrust_sp)
         # continuous servos: an angle is kept as given (finite), wrapped into (-pi, pi]
-        wrapped = np.arctan2(np.sin(tilt), np.cos(tilt))
-        np.copyto(self.tilt_sp, self._nearest_branch(wrapped), where=fin_a)
+        np.copyto(self._buf, tilt, where=fin_a)
+        np.copyto(self._buf, self.tilt_sp, where=~fin_a)
+        self.tilt_sp[:] = self._nearest_branch(self._buf)
 
-    def _nearest_branch(self, wrapped: np.ndarray) -> np.ndarray:
-        """The angle equivalent to ``wrapped`` closest to the current servo angle (continuous servo)."""
-        return self.tilt + np.arctan2(np.sin(wrapped - self.tilt), np.cos(wrapped - self.tilt))
+    def _nearest_branch(self, angle: np.ndarray) -> np.ndarray:
+        """The angle equivalent to ``angle`` (mod 2 pi) closest to the servo angle (continuous servo)."""
+        d = angle - self.tilt
+        return self.tilt + np.arctan2(np.sin(d), np.cos(d))
 
     def step(self, dt: float) -> None:
         """Advance the rotor lags and the servo responses by dt (exact first-order discretisation)."""
         a_T = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
-        self.thrust += a_T * (self.thrust_sp - self.thrust)
-        np.clip(self.thrust, self.T_min, self.T_max, out=self.thrust)
+        self.thrust += a_T * (self.thrust_sp - self.thrust)  # stays within the clipped setpoints' hull
         a_s = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
         self._buf[:] = a_s * (self.tilt_sp - self.tilt)
         lim = self.rate_max * dt
-        np.clip(self._buf, -lim, lim, out=self._buf)
+        np.minimum(self._buf, lim, out=self._buf)
+        np.maximum(self._buf, -lim, out=self._buf)
         self.tilt += self._buf

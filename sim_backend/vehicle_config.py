@@ -72,6 +72,12 @@ class VehicleSimConfig:
     rpy0_deg: tuple[float, float, float] = field(
         default=(0.0, 0.0, 0.0), metadata=doc("initial roll, pitch, yaw (R = Rz Ry Rx) [deg]")
     )
+    v0_world: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("initial linear velocity in W [m/s]")
+    )
+    omega0_body: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), metadata=doc("initial angular velocity in B1 [rad/s]")
+    )
     start_hovering: bool = field(
         default=True, metadata=doc("rotors start at the nominal hover trim (else at rest, 0 N)")
     )

@@ -85,7 +85,8 @@ class VehicleSim:
         self._closed = False
         R0 = rot_z(math.radians(c.rpy0_deg[2])) @ rot_y(math.radians(c.rpy0_deg[1])) @ rot_x(
             math.radians(c.rpy0_deg[0]))
-        self.body.set_state(np.asarray(c.p0_world, float), R0, np.zeros(3), np.zeros(3))
+        self.body.set_state(np.asarray(c.p0_world, float), R0, np.asarray(c.v0_world, float),
+                            np.asarray(c.omega0_body, float))
         if c.start_hovering:
             T, tilt = self.hover_estimate(R0)
             self.actuators.reset(T, tilt)

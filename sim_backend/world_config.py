@@ -23,7 +23,11 @@ class ContactConfig:
     stiffness: float = field(default=5000.0, metadata=doc("normal penalty stiffness [N/m]"))
     damping: float = field(default=60.0, metadata=doc("normal penalty damping (compression only) [N s/m]"))
     friction: float = field(default=0.3, metadata=doc("Coulomb friction coefficient mu [-]"))
-    slip_velocity: float = field(default=0.01, metadata=doc("friction regularisation velocity [m/s]"))
+    slip_velocity: float = field(default=0.005, metadata=doc("friction regularisation velocity [m/s]"))
+    friction_damping_max: float = field(
+        default=150.0,
+        metadata=doc("cap on the stick-phase friction slope mu F_n / v_s (explicit-step stability) [N s/m]"),
+    )
     tool_radius: float = field(default=0.01, metadata=doc("radius of the tool-tip contact sphere [m]"))
     rotor_radius: float = field(
         default=0.12, metadata=doc("radius of the guard sphere around each rotor hub and the centre [m]")

@@ -7,6 +7,10 @@ thrusts, timing) into one MCAP file.
 
 Hot path: ``record_*`` does a length check, a shallow snapshot (numpy arrays are copied, because
 station cores reuse their output buffers) and a ``deque.append``; it never blocks and never does I/O.
+The writer thread releases the GIL between small batches so it delays a waiting control loop by about
+one batch (any Python thread can otherwise hold the GIL for up to ``sys.getswitchinterval()``, 5 ms by
+default). Note for stations: the cyclic GC's full passes are the other source of multi-ms pauses in
+the loop thread; ``gc.freeze()`` after start-up removes most of that cost.
 When the bounded queue is full the sample is dropped and the drop is counted per channel; the counts
 are exposed by :meth:`Recorder.stats` and written into the file (metadata ``omniteleop.drops`` at each
 flush when they changed, and ``omniteleop.recorder`` at close).
@@ -24,9 +28,11 @@ File conventions:
   Channel metadata ``omniteleop.kind = "message"``.
 * Signal channels: message encoding ``msgpack`` by default (``json`` selectable). msgpack because it
   keeps float64 exactly and keeps NaN/Inf (a non-finite value is precisely what a safety log must show,
-  and strict JSON cannot carry it), it is the codec of the wire messages already, and it is about
-  twice as cheap for the writer thread. The JSON Schema is inferred from the first sample
-  (``number`` / ``boolean`` / ``array of number``). Channel metadata ``omniteleop.kind = "signals"``.
+  and strict JSON cannot carry it), it is the codec of the wire messages already, and it encodes a
+  typical sample ~3x faster than ``json`` (2.2 vs 7.3 us). In ``json`` mode NaN/Inf are written as the
+  non-standard tokens ``NaN``/``Infinity`` (Python's ``json`` reads them back). The JSON Schema is
+  inferred from the first sample (``number`` / ``boolean`` / ``array of number``). Channel metadata
+  ``omniteleop.kind = "signals"``.
 * Log time = publish time = the ``t_ns`` the caller passes (default ``time.time_ns()`` at enqueue).
 """
 
@@ -56,6 +62,7 @@ PERMISSIVE_SCHEMA: dict[str, Any] = {"type": "object"}
 KIND_KEY = "omniteleop.kind"
 FORMAT_VERSION = "1"
 _MSG, _SIG = 0, 1
+_BATCH = 64  # samples written between GIL releases of the writer thread (~0.2-0.5 ms of work)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -81,15 +88,22 @@ class RecorderConfig:
 @dataclass(frozen=True)
 class RecorderStats:
     written: int  # samples written to the file
-    dropped: int  # samples dropped (queue full, recorder closed or write error)
+    dropped: int  # samples dropped (queue full, recorder closed, unencodable, write error)
     dropped_by_channel: dict[str, int]  # drops per topic / signal channel
     queued: int  # samples waiting in the queue
     flushes: int  # chunk flushes so far
-    error: str | None  # first write error, if any (recording stopped)
+    error: str | None  # first file write error, if any: recording stopped (later samples are dropped)
+    encode_error: str | None  # last signal sample that could not be encoded (dropped, recording goes on)
 
 
-def _snapshot(values: dict[str, Any]) -> dict[str, Any]:
-    return {k: (v.copy() if type(v) is np.ndarray else v) for k, v in values.items()}
+class _EncodeError(Exception):
+    """A signal sample could not be serialised (the cause is chained)."""
+
+
+def _snapshot(values: dict[str, Any], _nd: type = np.ndarray) -> dict[str, Any]:
+    # ndarray.copy() rather than tolist(): ~0.3 us dearer for a typical sample, but numpy arrays are not
+    # tracked by the cyclic GC while lists are, and GC passes over a backlog are the long pauses.
+    return {k: (v.copy() if type(v) is _nd else v) for k, v in values.items()}
 
 
 def _np_default(obj: Any) -> Any:
@@ -147,6 +161,8 @@ class Recorder:
         self._written = 0
         self._flushes = 0
         self._error: str | None = None
+        self._encode_error: str | None = None
+        self._bad_channels: set[str] = set()
         self._fh = open(self.path, "wb")  # noqa: SIM115 - owned by the writer thread until close()
         self._writer = Writer(self._fh, chunk_size=cfg.chunk_size, compression=_COMPRESSION[cfg.compression])
         self._writer.start(profile="", library="omniteleop")
@@ -194,7 +210,13 @@ class Recorder:
         with self._drop_lock:
             drops = dict(self._drops)
         return RecorderStats(
-            self._written, sum(drops.values()), drops, len(self._q), self._flushes, self._error
+            self._written,
+            sum(drops.values()),
+            drops,
+            len(self._q),
+            self._flushes,
+            self._error,
+            self._encode_error,
         )
 
     def close(self, timeout_s: float = 10.0) -> RecorderStats:
@@ -221,7 +243,7 @@ class Recorder:
         cfg = self.config
         next_flush = time.monotonic() + cfg.flush_interval_s
         while True:
-            n = self._drain(max_items=5000)
+            n = self._drain(max_items=_BATCH)
             if time.monotonic() >= next_flush:
                 self._flush()
                 next_flush = time.monotonic() + cfg.flush_interval_s
@@ -229,6 +251,8 @@ class Recorder:
                 break
             if n == 0:
                 self._stop.wait(cfg.poll_interval_s)
+            else:
+                time.sleep(0)  # release the GIL between batches: a waiting control loop runs now
         self._finish()
 
     def _drain(self, max_items: int) -> int:
@@ -241,7 +265,15 @@ class Recorder:
                 continue
             try:
                 self._write(kind, name, data, t_ns)
-            except Exception as exc:  # disk full, unserialisable value...: stop writing, keep counting
+            except _EncodeError as exc:  # one bad sample: drop and count it, keep recording
+                self._drop(name)
+                self._encode_error = f"{name}: {exc.__cause__!r}"
+                if name not in self._bad_channels:  # warn on state change, not every sample
+                    self._bad_channels.add(name)
+                    log.warning(
+                        "recorder %s: dropping unencodable samples: %s", self.path, self._encode_error
+                    )
+            except Exception as exc:  # disk full, I/O error...: stop writing, keep counting
                 self._error = f"{type(exc).__name__}: {exc}"
                 log.error("recorder %s: write failed, recording stopped: %s", self.path, self._error)
                 self._drop(name)
@@ -252,10 +284,13 @@ class Recorder:
         if cid is None:
             cid = self._register(kind, name, data)
         if kind == _SIG:
-            if self.config.signal_encoding == "msgpack":
-                data = msgpack.packb(data, default=_np_default)
-            else:
-                data = json.dumps(data, default=_np_default).encode()
+            try:
+                if self.config.signal_encoding == "msgpack":
+                    data = msgpack.packb(data, default=_np_default)
+                else:
+                    data = json.dumps(data, default=_np_default).encode()
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise _EncodeError from exc
         seq = self._seq[cid] = self._seq[cid] + 1
         self._writer.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
         self._written += 1

@@ -24,8 +24,10 @@ from teleop.config import doc
 from teleop.inbox import Inbox, InboxStats, Received
 from teleop.latency import LatencyTracker
 
-__all__ = ["QOS_CONTROL", "QOS_CONTROL_RELIABLE", "QOS_EVENTS", "QOS_TELEMETRY", "Inbox", "InboxStats", "Keys",
-           "Presence", "QoS", "Received", "StampedPublisher", "Transport", "ZenohConfig", "zenoh_config"]
+__all__ = [
+    "QOS_CONTROL", "QOS_CONTROL_RELIABLE", "QOS_EVENTS", "QOS_TELEMETRY", "Inbox", "InboxStats", "Keys",
+    "Presence", "QoS", "Received", "StampedPublisher", "Transport", "ZenohConfig", "zenoh_config",
+]
 
 
 @dataclass(frozen=True)

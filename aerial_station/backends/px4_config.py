@@ -54,6 +54,9 @@ class Px4Config:
         default="hold",
         metadata=doc("hold()/close(): stop_streaming (PX4 offboard-loss failsafe) | AUTO.LOITER | AUTO.LAND"),
     )
+    engage_timeout: float = field(
+        default=5.0, metadata=doc("engage() waits this long for its preconditions, then reports a refusal [s]")
+    )
     command_retries: int = field(default=4, metadata=doc("mode/arm attempts before giving up"))
     command_backoff: float = field(default=0.3, metadata=doc("first retry delay, doubled each retry [s]"))
     signing_key_file: str = field(
@@ -68,6 +71,8 @@ class Px4Config:
             raise ValueError("stream_min_rate must exceed PX4's 2 Hz")
         if self.stream_min_duration <= 1.0:
             raise ValueError("stream_min_duration must exceed PX4's 1 s")
+        if self.engage_timeout <= self.stream_min_duration:
+            raise ValueError("engage_timeout must exceed stream_min_duration")
 
 
 def load_signing_key(path: str) -> bytes:

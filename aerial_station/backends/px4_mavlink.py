@@ -118,6 +118,7 @@ class Px4Link:
         self._att_rates = np.zeros(3)
         self._odom_seen = -1e9
         self._sensor_fault = ""
+        self._statustext_rx = -1e9
         self._transitions: list[_Transition] = []
         self._ts_pending: int | None = None
         self._offset_ns: int | None = None
@@ -214,7 +215,7 @@ class Px4Link:
                 return "setpoint stream not yet > 2 Hz for > 1 s"
             return ""
 
-        wait = c.stream_min_duration + 2.0 if wait_for_stream else 0.0
+        wait = c.engage_timeout if wait_for_stream else 0.0
         name = f"mode {mp.mode_name(main, sub)}"
         self._add(_Transition(name, send, confirmed, blocker, self._clock() + wait))
 
@@ -231,7 +232,7 @@ class Px4Link:
                 return "" if self.status().connected else "no autopilot heartbeat"
             return self._arm_blocker()
 
-        wait = self.config.stream_min_duration + 4.0
+        wait = self.config.engage_timeout
         self._add(_Transition("arm" if arm else "disarm", send, confirmed, blocker, self._clock() + wait))
 
     def _arm_blocker(self) -> str:
@@ -284,8 +285,7 @@ class Px4Link:
                     done.append(tr)
                 continue
             if tr.attempts >= self.config.command_retries:
-                with self._lock:
-                    text = self._st.last_statustext
+                text = self._recent_statustext(now)
                 self.event("failed", f"{tr.name} not confirmed after {tr.attempts} attempts"
                            + (f"; autopilot: {text}" if text else ""))
                 done.append(tr)
@@ -313,8 +313,7 @@ class Px4Link:
         if now >= self._next_ts and now - self._hb_rx < self.config.heartbeat_timeout:
             self._next_ts = now + 1.0
             self._ts_pending = int(now * 1e9)
-            self.send(mavlink2.MAVLink_timesync_message(0, self._ts_pending, self.config.target_system,
-                                                        self.config.target_component))
+            self.send(mavlink2.MAVLink_timesync_message(0, self._ts_pending))
         with self._lock:
             lost = self._st.connected and now - self._hb_rx > self.config.heartbeat_timeout
             if lost:
@@ -427,21 +426,25 @@ class Px4Link:
             return
         name = mavlink2.enums["MAV_CMD"].get(m.command)
         result = mavlink2.enums["MAV_RESULT"].get(m.result)
-        with self._lock:
-            text = self._st.last_statustext
+        text = self._recent_statustext(now)
         self.event("refused", f"{name.name if name else m.command}: {result.name if result else m.result}"
                    + (f"; autopilot: {text}" if text else ""))
+
+    def _recent_statustext(self, now: float) -> str:
+        """The autopilot's last STATUSTEXT if it came within the last second (PX4 sends it with the ack)."""
+        with self._lock:
+            return self._st.last_statustext if now - self._statustext_rx < 1.0 else ""
 
     def _on_statustext(self, m, now: float) -> None:
         text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
         with self._lock:
             self._st.last_statustext = text
+            self._statustext_rx = now
         self.event("statustext", text)
 
     def _on_timesync(self, m, now: float) -> None:
         if m.tc1 == 0:  # the autopilot asks us: answer with our clock
-            self.send(mavlink2.MAVLink_timesync_message(int(now * 1e9), m.ts1, m.get_srcSystem(),
-                                                        m.get_srcComponent()))
+            self.send(mavlink2.MAVLink_timesync_message(int(now * 1e9), m.ts1))
         elif self._ts_pending is not None and m.ts1 == self._ts_pending:
             offset, rtt = mp.timesync_offset_ns(m.ts1, m.tc1, int(now * 1e9))
             self._ts_pending = None

@@ -25,8 +25,9 @@ def qp_matrices(f: InteractionFilter, xi_c, p, v, R, omega, p_d, R_d):
 def random_case(rng, scale=1.0):
     R = exp_so3(rng.normal(size=3))
     R_d = R @ exp_so3(rng.uniform(0, 0.3) * scale * rng.normal(size=3))
+    xi_c = rng.normal(size=6) * 0.5
     return dict(
-        xi_c=rng.normal(size=6) * 0.5, p=rng.normal(size=3) * 0.03 * scale, v=rng.normal(size=3) * 0.3,
+        xi_c=xi_c, p=rng.normal(size=3) * 0.03 * scale, v=xi_c[:3] + rng.normal(size=3) * 0.2 * scale,
         R=R, omega=rng.normal(size=3) * 0.5, p_d=np.zeros(3), R_d=R_d,
     )
 
@@ -65,7 +66,8 @@ def test_closed_form_equals_qpsolvers(solver):
         xa, sa = a.xi.copy(), a.slack.copy()
         b = slow.solve(**case)
         assert b.feasible
-        assert np.allclose(xa, b.xi, atol=1e-6) and np.allclose(sa, b.slack, atol=1e-6)
+        assert np.allclose(xa, b.xi, atol=1e-6)
+        assert np.allclose(sa, b.slack, atol=1e-4 if solver == "clarabel" else 1e-8)  # IPM: slacks ~1e-5
 
 
 def test_inside_bounds_passes_command_exactly_and_zero_feedback():

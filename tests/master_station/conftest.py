@@ -11,13 +11,22 @@ from sim_backend.operator import OperatorHand
 
 
 class Loop:
-    def __init__(self, hand: OperatorHand | None = None, core_params: MasterCoreParams | None = None, **sim_kw):
+    def __init__(
+        self, hand: OperatorHand | None = None, core_params: MasterCoreParams | None = None, **sim_kw
+    ):
         self.core = MasterCore(core_params)
         self.sim = MasterArmSim(MasterArmSimParams(**sim_kw), hand=hand)
         self.out = None
 
-    def run(self, seconds: float, feedback_world=None, feedback_age: float = 0.0, engage=None, mode=None,
-            record=None):
+    def run(
+        self,
+        seconds: float,
+        feedback_world=None,
+        feedback_age: float = 0.0,
+        engage=None,
+        mode=None,
+        record=None,
+    ):
         n = int(round(seconds / self.core.dt))
         for _ in range(n):
             js = self.sim.read_state()

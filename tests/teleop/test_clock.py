@@ -61,15 +61,14 @@ def test_wall_clock_keeps_absolute_deadlines_despite_work_jitter():
     clock = WallClock(period)
     rng = random.Random(1)
     clock.wait()
-    t_start = time.monotonic_ns()
     for _ in range(n):
         time.sleep(rng.uniform(0.0, 0.006))  # jittery work, below the period
         clock.wait()
-    elapsed = (time.monotonic_ns() - t_start) * 1e-9
+    elapsed = (time.monotonic_ns() - clock.t0_ns) * 1e-9
     st = clock.stats()
     expected = (n + st.missed_deadlines) * period  # a noisy machine may overrun; then whole periods skip
     # A drifting sleep(period) loop would take ~n * (period + 3 ms) = +120 ms; absolute deadlines do not.
-    assert expected - 0.002 <= elapsed <= expected + 0.060
+    assert expected <= elapsed <= expected + 0.060
     assert st.cycles == n
     # every cycle starts on the grid t0 + k * period
     assert (clock.deadline_ns - clock.t0_ns) % clock.period_ns == 0

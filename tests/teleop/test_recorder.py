@@ -140,16 +140,51 @@ def test_file_is_flushed_while_recording(tmp_path):
         assert rec.stats().flushes >= 1
 
 
-def test_write_error_stops_recording_counts_drops_and_never_raises(tmp_path):
-    rec = Recorder(tmp_path / "err.mcap")
-    rec.record_signals("bad/signals", {"x": object()}, 1)  # not serialisable
-    deadline = time.monotonic() + 20.0
-    while rec.stats().error is None and time.monotonic() < deadline:
+def _wait_for(pred, timeout_s=20.0):
+    deadline = time.monotonic() + timeout_s
+    while not pred() and time.monotonic() < deadline:
         time.sleep(0.01)
-    rec.record_signals("bad/signals", {"x": 1.0}, 2)
+    return pred()
+
+
+def test_unencodable_sample_is_dropped_counted_and_recording_goes_on(tmp_path):
+    path = tmp_path / "bad.mcap"
+    with Recorder(path) as rec:
+        rec.record_signals("a/signals", {"x": object()}, 1)  # not serialisable
+        rec.record_signals("a/signals", {"x": 1.0}, 2)
+    st = rec.stats()
+    assert st.dropped_by_channel == {"a/signals": 1} and st.written == 1
+    assert "a/signals" in st.encode_error and st.error is None
+    scan = scan_log(path)
+    assert scan.complete and scan.message_count == 1 and scan.dropped == 1
+
+
+def test_file_write_error_stops_recording_counts_drops_and_never_raises(tmp_path):
+    rec = Recorder(tmp_path / "err.mcap", RecorderConfig(flush_interval_s=0.05))
+
+    def disk_full():
+        raise OSError(28, "No space left on device")
+
+    rec._writer.flush = disk_full  # the next periodic flush fails
+    assert _wait_for(lambda: rec.stats().error is not None)
+    rec.record_message(TWIST, b"\x80", 1)
     st = rec.close()
-    assert st.error and "TypeError" in st.error
-    assert st.dropped == 2 and st.written == 0
+    assert "No space left" in st.error
+    assert st.dropped == 1 and st.written == 0
+
+
+def test_drop_counts_reach_the_file_before_close(tmp_path):
+    path = tmp_path / "drops_live.mcap"
+    _GatedRecorder.gate = threading.Event()
+    rec = _GatedRecorder(path, RecorderConfig(queue_size=5, flush_interval_s=0.1))
+    for i in range(8):
+        rec.record_message(TWIST, b"\x80", i)
+    _GatedRecorder.gate.set()
+    try:  # a crash now would still leave the drop count in the file (metadata written at each flush)
+        assert _wait_for(lambda: scan_log(path).dropped == 3)
+        assert not scan_log(path).complete
+    finally:
+        rec.close()
 
 
 def test_config_validation():

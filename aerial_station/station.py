@@ -1,0 +1,273 @@
+"""Aerial station: wires the AerialCore to a Link (commands in, feedback out) and a VehicleBackend.
+
+State machine (DESIGN.md section 6):
+
+    IDLE     hovering, holding the pose anchored at start / at the last disengage; xi_c = 0.
+             -> ENGAGED on a fresh command with ``engaged`` rising (a disengaged command must have
+                been seen first, so a restarted station never resumes teleoperation by itself).
+    ENGAGED  xi_c from the latest command (each engage re-anchors the desired pose at the measured pose).
+             -> IDLE when the operator disengages; -> HOLD when the command is older than
+                ``command_timeout_s`` or the master's liveliness token disappears.
+    HOLD     xi_c = 0: hold the desired pose. -> IDLE only after a fresh *disengaged* command
+             (the operator acknowledges), never straight back to ENGAGED.
+    FAULT    backend unhealthy or non-finite state: the backend's own hold/failsafe, no engage.
+             -> IDLE after ``fault_clear_s`` of healthy state with no engaged command.
+
+``step()`` runs one control period at ``clock.now_ns()``; it never raises on bad input (malformed or
+replayed messages are dropped and counted by the inbox; solver failures are flags in the core).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from aerial_station.core import AerialCore
+from schemas import Event, FeedbackWrench, Status, Telemetry
+from teleop import __version__
+from teleop.config import doc
+from teleop.lie import quat_from_R
+from teleop.link import Link
+from teleop.protocols import ActuatorCommand, VehicleBackend
+
+IDLE, ENGAGED, HOLD, FAULT, STOPPED = "IDLE", "ENGAGED", "HOLD", "FAULT", "STOPPED"
+SignalSink = Callable[[str, dict[str, Any], int], Any]
+
+
+@dataclass(frozen=True)
+class AerialStationParams:
+    """Station-level settings (the numerical core has its own table)."""
+
+    vehicle_id: str = field(default="am1", metadata=doc("vehicle id in the key expressions"))
+    rate_hz: float = field(default=200.0, metadata=doc("control loop rate (paper V.A: 200 Hz)"))
+    command_timeout_s: float = field(default=0.1, metadata=doc("older commands -> HOLD (DESIGN.md 6)"))
+    telemetry_rate_hz: float = field(default=20.0, metadata=doc("Telemetry publish rate"))
+    status_rate_hz: float = field(default=2.0, metadata=doc("Status publish rate"))
+    fault_clear_s: float = field(default=1.0, metadata=doc("healthy time before FAULT clears to IDLE"))
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and self.command_timeout_s > 0 and self.telemetry_rate_hz > 0
+                and self.status_rate_hz > 0 and self.fault_clear_s >= 0):
+            raise ValueError("rates and timeouts must be positive")
+
+
+class AerialStation:
+    def __init__(self, params: AerialStationParams, core: AerialCore, backend: VehicleBackend, link: Link,
+                 clock: Any, *, signals: SignalSink | None = None, config_hash: str = "") -> None:
+        self.params, self.core, self.backend, self.link, self.clock = params, core, backend, link, clock
+        self.signals = signals
+        self.config_hash = config_hash
+        self.inbox = link.inbox("twist")
+        self.state = IDLE
+        self.detail = "started"
+        self.transitions: list[tuple[int, str, str]] = []  # (t_ns, new state, reason)
+        self._timeout_ns = round(params.command_timeout_s * 1e9)
+        self._tel_every = max(1, round(params.rate_hz / params.telemetry_rate_hz))
+        self._status_every = max(1, round(params.rate_hz / params.status_rate_hz))
+        self._cmd = None
+        self._cmd_t_ns = 0
+        self._armed = False  # a disengaged command has been seen since the last (re)start/HOLD
+        self._healthy_since_ns: int | None = None
+        self._k = 0
+        self._xi = np.zeros(6)
+        self._act = ActuatorCommand(thrust=np.zeros(core.vehicle.n_rotors), tilt=np.zeros(core.vehicle.n_rotors))
+        self._fb_zero = (0.0,) * 6
+        self._prev_flags = ("ok", "ok")
+        self._prev_rejects = 0
+        self.last_rtt_s: float | None = None
+        self.core_time_s = 0.0
+        self.last_out = None
+        self.last_state = None
+
+    # ---- helpers ---------------------------------------------------------------------------------
+    def _event(self, severity: str, code: str, text: str, now: int) -> None:
+        self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)
+
+    def _goto(self, state: str, code: str, text: str, now: int, severity: str = "info") -> None:
+        if state == self.state:
+            return
+        self.transitions.append((now, state, code))
+        self.state, self.detail = state, text
+        self._event(severity, code, f"{state}: {text}", now)
+        self._send_status(now)
+
+    def _send_status(self, now: int) -> None:
+        self.link.send("status", Status(role="aerial", state=self.state, software_version=__version__,
+                                        config_hash=self.config_hash, detail=self.detail[:256]), now)
+
+    def _command_fresh(self, now: int) -> tuple[bool, str]:
+        if self._cmd is None:
+            return False, "no command received"
+        if self.link.peer_alive() is False:
+            return False, "master liveliness lost"
+        if now - self._cmd_t_ns > self._timeout_ns:
+            return False, f"command older than {self.params.command_timeout_s * 1e3:.0f} ms"
+        return True, ""
+
+    # ---- one control period ----------------------------------------------------------------------
+    def step(self) -> None:
+        now = self.clock.now_ns()
+        self._k += 1
+        rx = self.inbox.take()
+        if rx is not None:
+            self._cmd, self._cmd_t_ns = rx.msg, rx.t_recv_ns
+            rtt = self.link.observe(rx.msg, rx.t_recv_ns)
+            if rtt is not None:
+                self.last_rtt_s = rtt
+        st = self.backend.read_state()
+        self.last_state = st
+        finite = bool(np.isfinite(st.p_world).all() and np.isfinite(st.v_world).all()
+                      and np.isfinite(st.R_world_body).all() and np.isfinite(st.omega_body).all())
+        fresh, why = self._command_fresh(now)
+        cmd = self._cmd
+        engaged_cmd = fresh and cmd.engaged
+
+        if not (st.healthy and finite):
+            self._healthy_since_ns = None
+            self._goto(FAULT, "backend.fault", st.fault or "non-finite vehicle state", now, "error")
+            self.backend.hold()
+            self._publish_feedback(None, now)
+            self._periodic(now, None)
+            return
+        if self.state == FAULT:
+            self._healthy_since_ns = self._healthy_since_ns or now
+            if now - self._healthy_since_ns >= self.params.fault_clear_s * 1e9 and not engaged_cmd:
+                self._armed = False
+                self.core.reset(st.p_world, st.R_world_body)
+                self._goto(IDLE, "backend.recovered", "backend healthy again", now, "warning")
+            else:
+                self.backend.hold()
+                self._publish_feedback(None, now)
+                self._periodic(now, None)
+                return
+
+        if self.state == IDLE:
+            if engaged_cmd and self._armed:
+                self._goto(ENGAGED, "teleop.engaged", "operator engaged", now)
+            elif fresh and not cmd.engaged:
+                self._armed = True
+        elif self.state == ENGAGED:
+            if not fresh:
+                self._armed = False
+                code = "link.lost" if "liveliness" in why else "cmd.stale"
+                self._goto(HOLD, code, why, now, "warning")
+            elif not cmd.engaged:
+                self._goto(IDLE, "teleop.disengaged", "operator disengaged", now)
+        elif self.state == HOLD and fresh and not cmd.engaged:
+            self._armed = True
+            self._goto(IDLE, "teleop.acknowledged", "operator disengaged after hold", now)
+
+        engaged = self.state == ENGAGED
+        if engaged:
+            self.core.twist_world_to_core(np.asarray(cmd.xi_world, dtype=float), out=self._xi)
+        else:
+            self._xi[:] = 0.0
+        t0 = time.perf_counter_ns()
+        out = self.core.step(st.p_world, st.v_world, st.R_world_body, st.omega_body, self._xi, engaged)
+        self.core_time_s = (time.perf_counter_ns() - t0) * 1e-9
+        self.last_out = out
+        self._act.thrust[:] = out.thrust
+        self._act.tilt[:] = out.tilt
+        self.backend.write_command(self._act)
+        self._publish_feedback(out, now)
+        self._flag_events(out, now)
+        self._periodic(now, out)
+
+    # ---- outputs ---------------------------------------------------------------------------------
+    def _publish_feedback(self, out: Any, now: int) -> None:
+        if out is None:
+            msg = FeedbackWrench(w_world=self._fb_zero, w_interaction_world=self._fb_zero,
+                                 w_saturation_world=self._fb_zero, feasible=False)
+        else:
+            fb, d = out.filter_feedback, out.diag
+            msg = FeedbackWrench(
+                w_world=tuple(out.feedback_world.tolist()),
+                w_interaction_world=tuple(fb.interaction_world.tolist()),
+                w_saturation_world=tuple(fb.saturation_world.tolist()),
+                interaction_active=bool(d.interaction_active), saturation_active=bool(d.saturation_active),
+                feasible=bool(d.interaction_feasible and d.saturation_feasible),
+            )
+        self.link.send("wrench", msg, now)
+
+    def _flag_events(self, out: Any, now: int) -> None:
+        d = out.diag
+        flags = (d.interaction_status if not d.interaction_feasible else "ok",
+                 d.saturation_status if not d.saturation_feasible else "ok")
+        if flags != self._prev_flags:  # warn on change, not every cycle (DESIGN.md section 8)
+            if flags != ("ok", "ok"):
+                self._event("warning", "solver.fallback", f"QP fallback in use: {flags}", now)
+            else:
+                self._event("info", "solver.recovered", "both QPs solved again", now)
+            self._prev_flags = flags
+        if not d.input_ok:
+            self._event("error", "core.nonfinite", "non-finite core input/output: last command repeated", now)
+
+    def _periodic(self, now: int, out: Any) -> None:
+        s = self.inbox.stats
+        rejects = s.decode_errors + s.duplicates + s.out_of_order
+        if rejects != self._prev_rejects and self._k % self._status_every == 0:
+            self._event("warning", "cmd.rejected", f"rejected commands so far: {s.decode_errors} malformed, "
+                        f"{s.duplicates} duplicate, {s.out_of_order} out of order", now)
+            self._prev_rejects = rejects
+        if self._k % self._status_every == 0:
+            self._send_status(now)
+        if self.signals is not None:
+            self.signals("aerial/signals", self.snapshot(out), now)
+        if self._k % self._tel_every == 0:
+            self._send_telemetry(now, out)
+
+    def snapshot(self, out: Any) -> dict[str, Any]:
+        """Internal signals of this period (for the recorder, plots and tests)."""
+        st, ds = self.last_state, self.core.desired
+        sig = {
+            "state": self.state, "p_world": st.p_world, "v_world": st.v_world,
+            "R_world_body": st.R_world_body, "omega_body": st.omega_body,
+            "p_d_world": ds.p_d, "R_d": ds.R_d, "xi_c": self._xi, "T_max": self.core.vehicle.T_max,
+            "rtt_s": self.last_rtt_s if self.last_rtt_s is not None else math.nan,
+            "core_time_s": self.core_time_s,
+        }
+        if out is not None:
+            fb, d = out.filter_feedback, out.diag
+            sig.update(thrust=out.thrust, tilt=out.tilt, w_filt_world=out.feedback_world,
+                       w_int_world=fb.interaction_world, w_sat_world=fb.saturation_world,
+                       interaction_active=d.interaction_active, saturation_active=d.saturation_active,
+                       thrust_margin=d.thrust_margin, e_p=d.e_p, e_R=d.e_R,
+                       feasible=d.interaction_feasible and d.saturation_feasible)
+        return sig
+
+    def _send_telemetry(self, now: int, out: Any) -> None:
+        st, ds = self.last_state, self.core.desired
+        if not (np.isfinite(st.p_world).all() and np.isfinite(st.R_world_body).all()
+                and np.isfinite(st.v_world).all() and np.isfinite(st.omega_body).all()):
+            return  # Telemetry rejects non-finite values; the FAULT status says why
+        cs = self.clock.stats()
+        d = out.diag if out is not None else None
+        self.link.send("telemetry", Telemetry(
+            p_world=tuple(st.p_world.tolist()), q_world_body=tuple(quat_from_R(st.R_world_body).tolist()),
+            v_world=tuple(st.v_world.tolist()), omega_body=tuple(st.omega_body.tolist()),
+            p_d_world=tuple(ds.p_d.tolist()), q_d_world_body=tuple(quat_from_R(ds.R_d).tolist()),
+            rotor_thrust=tuple(out.thrust.tolist()) if out is not None else (),
+            rotor_tilt=tuple(out.tilt.tolist()) if out is not None else (),
+            thrust_margin=float(d.thrust_margin) if d is not None else 0.0,
+            solver_status=f"{d.interaction_status}/{d.saturation_status}" if d is not None else "fault",
+            solver_time_s=self.core_time_s,
+            cycle_p50_s=cs.work_p50_s, cycle_p99_s=cs.work_p99_s, cycle_max_s=cs.work_max_s,
+            overruns=cs.overruns,
+        ), now)
+
+    def shutdown(self, reason: str = "shutdown") -> None:
+        """Leave the vehicle in its own safe state and tell the peer. Never raises."""
+        now = self.clock.now_ns()
+        try:
+            self.backend.hold()
+        except Exception:  # noqa: BLE001 - the stop path never raises
+            pass
+        try:
+            self._goto(STOPPED, "station.stopped", reason, now)
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,0 +1,78 @@
+"""Codec cost per message type: encode, decode, round trip (median and p99 per call).
+
+    python benchmarks/bench_codec.py [--quick] [--out codec.json]
+
+Target: TwistCommand encode + decode <= 10 us median.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+import schemas
+from schemas import Event, FeedbackWrench, Stamp, Status, Telemetry, TwistCommand, decode, encode
+
+STAMP = Stamp(seq=123456, t_send_ns=987654321012, echo_seq=123455, echo_t_send_ns=55555555555,
+              echo_t_recv_ns=987654000000, echo_hold_ns=321012)
+MESSAGES = [
+    TwistCommand(engaged=True, mode="full", xi_world=[0.1, -0.2, 0.3, 0.01, -0.02, 0.03], stamp=STAMP),
+    FeedbackWrench(w_world=[1.0] * 6, w_interaction_world=[0.5] * 6, w_saturation_world=[0.5] * 6,
+                   interaction_active=True, stamp=STAMP),
+    Telemetry(rotor_thrust=[5.1] * 6, rotor_tilt=[0.1] * 6, solver_status="solved", stamp=STAMP),
+    Status(role="aerial", state="ENGAGED", software_version="0.1.0", config_hash="0123abcd", stamp=STAMP),
+    Event(severity="warning", code="link.lost", text="no command for 100 ms", stamp=STAMP),
+]
+
+
+def per_call_us(fn, n: int, batch: int = 50) -> np.ndarray:
+    """Per-call times [us] measured over batches (timer overhead amortised)."""
+    out = np.empty(n // batch)
+    for i in range(len(out)):
+        t0 = time.perf_counter_ns()
+        for _ in range(batch):
+            fn()
+        out[i] = (time.perf_counter_ns() - t0) / batch / 1e3
+    return out
+
+
+def run(*, n: int) -> dict:
+    rows = {}
+    for msg in MESSAGES:
+        data = encode(msg)
+        enc = per_call_us(lambda m=msg: encode(m), n)
+        dec = per_call_us(lambda d=data: decode(d), n)
+        rt = per_call_us(lambda m=msg: decode(encode(m)), n)
+        rows[msg.TYPE] = {
+            "bytes": len(data),
+            "encode_us_p50": float(np.median(enc)), "decode_us_p50": float(np.median(dec)),
+            "roundtrip_us_p50": float(np.median(rt)), "roundtrip_us_p99": float(np.percentile(rt, 99)),
+        }
+    return {"schema": f"{schemas.SCHEMA_MAJOR}.{schemas.SCHEMA_MINOR}", "calls": n, "types": rows,
+            "target_twist_roundtrip_us": 10.0,
+            "twist_roundtrip_ok": rows["TwistCommand"]["roundtrip_us_p50"] <= 10.0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer iterations (about 1 s)")
+    ap.add_argument("--out", help="write results as JSON here")
+    args = ap.parse_args(argv)
+    res = run(n=5_000 if args.quick else 50_000)
+    print(f"{'type':16} {'bytes':>6} {'enc us':>8} {'dec us':>8} {'rt us p50':>10} {'rt us p99':>10}")
+    for name, r in res["types"].items():
+        print(f"{name:16} {r['bytes']:6d} {r['encode_us_p50']:8.2f} {r['decode_us_p50']:8.2f} "
+              f"{r['roundtrip_us_p50']:10.2f} {r['roundtrip_us_p99']:10.2f}")
+    print(f"TwistCommand round trip <= 10 us: {'OK' if res['twist_roundtrip_ok'] else 'MISSED'}")
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(res, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,213 @@
+"""Command -> feedback round trip through our transport, side by side with a bare zenoh ping-pong of the
+same payload size and a raw UDP socket ping-pong (the floor). The echo side runs in a child process;
+all three are measured in the same run with the same client-side clock.
+
+    python benchmarks/bench_transport.py [--quick] [--count N] [--out transport.json]
+
+Target: our RTT p50 within 1.2x of bare zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from schemas import FeedbackWrench, TwistCommand, decode, encode
+from teleop.inbox import Inbox
+from teleop.latency import LatencyTracker
+from teleop.ping import PingServer
+from teleop.transport import QOS_CONTROL, Keys, Transport, ZenohConfig, zenoh_config
+
+KEYS = Keys("bench")
+PAYLOAD = len(encode(TwistCommand()))  # bare zenoh and UDP send this many bytes
+
+
+def _free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _bare_put(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    return session.declare_publisher(key, priority=QOS_CONTROL.priority, express=True,
+                                     congestion_control=QOS_CONTROL.congestion,
+                                     reliability=zenoh.Reliability.BEST_EFFORT)
+
+
+# --- echo side (child process) --------------------------------------------------------------------
+def echo(kind: str, endpoint: str) -> None:
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if kind == "udp":
+        port = int(endpoint)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", port))
+            s.settimeout(0.2)
+            print("ready", flush=True)
+            while not stop.is_set():
+                try:
+                    data, addr = s.recvfrom(2048)
+                except TimeoutError:
+                    continue
+                s.sendto(data, addr)
+        return
+    cfg = ZenohConfig(listen=(endpoint,))
+    with Transport(cfg, KEYS.vehicle_id, "bench-echo") as t:
+        if kind == "ours":
+            PingServer(t)
+        else:
+            pub = _bare_put(t.session, KEYS.wrench)
+            t.subscribe(KEYS.twist, lambda s: pub.put(s.payload))
+        print("ready", flush=True)
+        stop.wait()
+
+
+# --- client side ----------------------------------------------------------------------------------
+def _ours(endpoint: str, n: int) -> tuple[np.ndarray, dict]:
+    with Transport(ZenohConfig(connect=(endpoint,)), KEYS.vehicle_id, "bench-client") as t:
+        got = threading.Event()
+        box = Inbox(FeedbackWrench)
+        t.subscribe(KEYS.wrench, lambda s: (box.on_sample(s), got.set()))
+        tracker = LatencyTracker(window=max(8, n))
+        pub = t.publisher(KEYS.twist, QOS_CONTROL, tracker)
+        msg = TwistCommand(engaged=True, xi_world=[0.1] * 6)
+
+        def once() -> bool:
+            got.clear()
+            pub.publish(msg)
+            if not got.wait(0.5):
+                return False
+            item = box.take()
+            if item is not None:
+                tracker.on_incoming(item.msg.stamp, item.t_recv_ns)
+            return True
+
+        rtt = _loop(once, n)
+        rep = tracker.report()
+        return rtt, {"tracker_rtt_p50_us": rep.rtt_p50 * 1e6, "tracker_rtt_p99_us": rep.rtt_p99 * 1e6}
+
+
+def _bare(endpoint: str, n: int) -> tuple[np.ndarray, dict]:
+    session = zenoh.open(zenoh_config(ZenohConfig(connect=(endpoint,))))
+    try:
+        got = threading.Event()
+        sub = session.declare_subscriber(KEYS.wrench, lambda s: (s.payload.to_bytes(), got.set()))
+        pub = _bare_put(session, KEYS.twist)
+        payload = b"x" * PAYLOAD
+
+        def once() -> bool:
+            got.clear()
+            pub.put(payload)
+            return got.wait(0.5)
+
+        rtt = _loop(once, n)
+        sub.undeclare()
+        return rtt, {}
+    finally:
+        session.close()
+
+
+def _udp(port: int, n: int) -> tuple[np.ndarray, dict]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(0.5)
+        payload = b"x" * PAYLOAD
+
+        def once() -> bool:
+            s.sendto(payload, ("127.0.0.1", port))
+            try:
+                s.recvfrom(2048)
+            except TimeoutError:
+                return False
+            return True
+
+        return _loop(once, n), {}
+
+
+def _loop(once, n: int) -> np.ndarray:
+    deadline = time.monotonic() + 10.0
+    while not once():  # warm-up: wait until the route exists
+        if time.monotonic() > deadline:
+            raise TimeoutError("echo side never answered")
+    for _ in range(50):
+        once()
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        if once():
+            out.append(time.perf_counter_ns() - t0)
+    return np.array(out, dtype=float) / 1e3  # us
+
+
+def _with_echo(kind: str, fn, n: int) -> dict:
+    endpoint = str(_free_port(socket.SOCK_DGRAM)) if kind == "udp" else f"tcp/127.0.0.1:{_free_port()}"
+    child = subprocess.Popen([sys.executable, __file__, "--echo", kind, endpoint], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"echo {kind} failed to start")
+        rtt, extra = fn(int(endpoint) if kind == "udp" else endpoint, n)
+    finally:
+        child.terminate()
+        try:
+            child.wait(10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    return {"n": len(rtt), "lost": n - len(rtt), "rtt_p50_us": float(np.median(rtt)),
+            "rtt_p99_us": float(np.percentile(rtt, 99)), "rtt_max_us": float(rtt.max()), **extra}
+
+
+def run(*, n: int) -> dict:
+    msg = TwistCommand(engaged=True, xi_world=[0.1] * 6)
+    data = encode(msg)
+    t0 = time.perf_counter_ns()
+    for _ in range(20_000):
+        decode(encode(msg))
+    codec_us = (time.perf_counter_ns() - t0) / 20_000 / 1e3
+    rows = {
+        "udp": _with_echo("udp", _udp, n),
+        "zenoh": _with_echo("zenoh", _bare, n),
+        "ours": _with_echo("ours", _ours, n),
+    }
+    ratio = rows["ours"]["rtt_p50_us"] / rows["zenoh"]["rtt_p50_us"]
+    return {"payload_bytes": len(data), "count": n, "codec_twist_roundtrip_us": codec_us, "rows": rows,
+            "ours_over_zenoh_p50": ratio, "target_ratio": 1.2, "ok": ratio <= 1.2}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="500 round trips per variant")
+    ap.add_argument("--count", type=int, default=3000, help="round trips per variant")
+    ap.add_argument("--out", help="write results as JSON here")
+    ap.add_argument("--echo", nargs=2, metavar=("KIND", "ENDPOINT"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.echo:
+        echo(*args.echo)
+        return 0
+    res = run(n=500 if args.quick else args.count)
+    floor = res["rows"]["udp"]["rtt_p50_us"]
+    print(f"payload {res['payload_bytes']} B, {res['count']} round trips each, loopback, echo in a child process")
+    print(f"codec TwistCommand encode+decode: {res['codec_twist_roundtrip_us']:.2f} us")
+    print(f"{'variant':8} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'lost':>5} {'x udp':>6} {'x zenoh':>8}")
+    for name, r in res["rows"].items():
+        print(f"{name:8} {r['rtt_p50_us']:8.1f} {r['rtt_p99_us']:8.1f} {r['rtt_max_us']:9.1f} {r['lost']:5d} "
+              f"{r['rtt_p50_us'] / floor:6.2f} {r['rtt_p50_us'] / res['rows']['zenoh']['rtt_p50_us']:8.2f}")
+    print(f"ours / bare zenoh p50 = {res['ours_over_zenoh_p50']:.3f} (target <= 1.2: "
+          f"{'OK' if res['ok'] else 'MISSED'})")
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(res, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""The master station's whole configuration: one TOML file (``deploy/config/master.toml``).
+
+Tables: ``[station]`` (MasterStationParams), ``[core]`` (MasterCoreParams: observer, admittance, IK,
+joint control, command map, feedback intake), ``[recorder]``, and ``[sim]`` for the simulated device.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from master_station.core import MasterCoreParams
+from master_station.station import MasterStationParams
+from teleop import config as cfg
+from teleop.config import doc
+from teleop.recorder import RecorderConfig
+
+
+@dataclass(frozen=True)
+class MasterConfig:
+    station: MasterStationParams = field(default_factory=MasterStationParams, metadata=doc("station loop"))
+    core: MasterCoreParams = field(default_factory=MasterCoreParams, metadata=doc("numerical core"))
+    recorder: RecorderConfig = field(default_factory=RecorderConfig, metadata=doc("MCAP recording"))
+    sim: dict[str, Any] = field(default_factory=dict, metadata=doc("[sim] device options"))
+
+
+def load_master_config(path: str | Path | None = None, overrides: tuple[str, ...] = ()) -> MasterConfig:
+    return cfg.load(MasterConfig, path, overrides)

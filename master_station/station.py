@@ -1,0 +1,157 @@
+"""Master station: wires the MasterCore to a MasterDevice (1 kHz) and a Link (twist out at 200 Hz,
+feedback in, age-checked).
+
+Per device period: read the joint state, take the newest feedback wrench (its age is our clock minus
+its arrival time; a lost aerial liveliness token counts as infinitely old, so the core ramps the
+haptic wrench to zero), poll the operator's button/mode, step the core, command the joint torques.
+Every ``rate_hz / command_rate_hz``-th period a TwistCommand goes out. ``step()`` never raises on bad
+input; ``shutdown()`` leaves the device in its zero-torque safe state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from master_station.core import ENGAGED, FAULT, MasterCore
+from master_station.operator_input import Request
+from schemas import Event, Status, TwistCommand
+from teleop import __version__
+from teleop.config import doc
+from teleop.link import Link
+from teleop.protocols import MasterDevice
+
+SignalSink = Callable[[str, dict[str, Any], int], Any]
+_NO_REQUEST = Request()
+
+
+@dataclass(frozen=True)
+class MasterStationParams:
+    vehicle_id: str = field(default="am1", metadata=doc("vehicle id in the key expressions"))
+    rate_hz: float = field(default=1000.0, metadata=doc("device loop rate [Hz]"))
+    command_rate_hz: float = field(default=200.0, metadata=doc("TwistCommand publish rate [Hz]"))
+    status_rate_hz: float = field(default=2.0, metadata=doc("Status publish rate [Hz]"))
+    signal_every: int = field(default=5, metadata=doc("record internal signals every N device periods"))
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and 0 < self.command_rate_hz <= self.rate_hz and self.status_rate_hz > 0):
+            raise ValueError("need 0 < command_rate_hz <= rate_hz and positive rates")
+        if self.signal_every < 1:
+            raise ValueError("signal_every must be >= 1")
+
+
+def _status_state(core_state: str) -> str:
+    return {ENGAGED: "ENGAGED", FAULT: "FAULT"}.get(core_state, "IDLE")
+
+
+class MasterStation:
+    def __init__(self, params: MasterStationParams, core: MasterCore, device: MasterDevice, link: Link,
+                 clock: Any, operator: Any, *, signals: SignalSink | None = None, config_hash: str = "") -> None:
+        self.params, self.core, self.device, self.link, self.clock = params, core, device, link, clock
+        self.operator = operator
+        self.signals = signals
+        self.config_hash = config_hash
+        self.inbox = link.inbox("wrench")
+        self._cmd_every = max(1, round(params.rate_hz / params.command_rate_hz))
+        self._status_every = max(1, round(params.rate_hz / params.status_rate_hz))
+        self._k = 0
+        self._t0_ns: int | None = None
+        self._fb = np.zeros(6)
+        self._fb_t_ns: int | None = None
+        self.last_fb_msg = None
+        self.last_rtt_s: float | None = None
+        self.quit_requested = False
+        self._prev_state = ""
+        self._prev_link: bool | None = None
+        self.out = None
+
+    def _event(self, severity: str, code: str, text: str, now: int) -> None:
+        self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)
+
+    def feedback_age_s(self, now: int) -> float:
+        if self._fb_t_ns is None or self.link.peer_alive() is False:
+            return math.inf
+        return (now - self._fb_t_ns) * 1e-9
+
+    def step(self) -> None:
+        now = self.clock.now_ns()
+        if self._t0_ns is None:
+            self._t0_ns = now
+        self._k += 1
+        rx = self.inbox.take()
+        if rx is not None:
+            self.last_fb_msg = rx.msg
+            self._fb[:] = rx.msg.w_world
+            self._fb_t_ns = rx.t_recv_ns
+            rtt = self.link.observe(rx.msg, rx.t_recv_ns)
+            if rtt is not None:
+                self.last_rtt_s = rtt
+        req = self.operator.poll((now - self._t0_ns) * 1e-9) if self.operator is not None else _NO_REQUEST
+        if req.quit:
+            self.quit_requested = True
+        if req.home:
+            self.core.home()
+        js = self.device.read_state()
+        age = self.feedback_age_s(now)
+        out = self.core.step(js, self._fb, age, engage=req.engage, mode=req.mode)
+        self.out = out
+        self.device.write_torque(out.tau)
+        if self._k % self._cmd_every == 0:
+            self.link.send("twist", TwistCommand(engaged=out.state == ENGAGED, mode=out.mode,
+                                                 xi_world=tuple(out.xi_c.tolist())), now)
+        self._watch(out, js, now)
+        if self.signals is not None and self._k % self.params.signal_every == 0:
+            self.signals("master/signals", self.snapshot(age), now)
+
+    def _watch(self, out: Any, js: Any, now: int) -> None:
+        """Events on state change (not every cycle) and periodic status."""
+        if out.state != self._prev_state:
+            sev = "error" if out.state == FAULT else "info"
+            text = js.fault if out.state == FAULT and js.fault else f"master core {out.state}"
+            self._event(sev, f"master.{out.state}", text, now)
+            self._prev_state = out.state
+            self._send_status(now)
+        alive = self.link.peer_alive()
+        if alive != self._prev_link and alive is not None:
+            self._event("info" if alive else "warning", "link.up" if alive else "link.lost",
+                        "aerial station " + ("present" if alive else "liveliness lost"), now)
+            self._prev_link = alive
+        if self._k % self._status_every == 0:
+            self._send_status(now)
+
+    def _send_status(self, now: int) -> None:
+        out = self.out
+        detail = f"core={out.state} mode={out.mode}" if out is not None else "starting"
+        if self.link.peer_alive() is False:
+            detail += " aerial link lost"
+        if out is not None and out.engage_blocked:
+            detail += " engage blocked: handle not at neutral"
+        self.link.send("status", Status(role="master", state=_status_state(out.state if out else ""),
+                                        software_version=__version__, config_hash=self.config_hash,
+                                        detail=detail[:256]), now)
+
+    def snapshot(self, age: float) -> dict[str, Any]:
+        out = self.out
+        return {"state": out.state, "mode": out.mode, "xi_c": out.xi_c, "w_ext_hat": out.w_ext_hat,
+                "w_feedback": out.w_feedback, "w_feedback_rx_world": self._fb, "e_ee": out.e_ee,
+                "p_ee": out.p_ee, "feedback_scale": out.feedback_scale,
+                "feedback_age_s": age if math.isfinite(age) else -1.0,
+                "rtt_s": self.last_rtt_s if self.last_rtt_s is not None else math.nan}
+
+    def shutdown(self, reason: str = "shutdown") -> None:
+        """Device to zero-torque safe state, tell the peer. Never raises."""
+        try:
+            self.device.safe_stop()
+        except Exception:  # noqa: BLE001 - the stop path never raises
+            pass
+        try:
+            now = self.clock.now_ns()
+            self.link.send("twist", TwistCommand(engaged=False), now)
+            self.link.send("status", Status(role="master", state="STOPPED", software_version=__version__,
+                                            config_hash=self.config_hash, detail=reason[:256]), now)
+        except Exception:  # noqa: BLE001
+            pass

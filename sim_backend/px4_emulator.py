@@ -1,0 +1,378 @@
+"""A PX4-compatible autopilot emulator: PX4's MAVLink dialect over UDP on top of ``VehicleSim``.
+
+    teleop px4-emulator --port 14580            # the backend connects with udpout:127.0.0.1:14580
+
+What it speaks: HEARTBEAT (MAV_AUTOPILOT_PX4, custom_mode main mode << 16 | sub mode << 24, armed
+bit), COMMAND_LONG/COMMAND_INT -> COMMAND_ACK (+ STATUSTEXT with the reason on refusals) for
+DO_SET_MODE, COMPONENT_ARM_DISARM, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, NAV_LAND; the PARAM
+protocol for COM_OF_LOSS_T / COM_OBL_RC_ACT; TIMESYNC both ways; setpoints SET_ATTITUDE_TARGET
+(quaternion + thrust_body or scalar thrust) and SET_ACTUATOR_CONTROL_TARGET. The commander logic
+is :mod:`px4_emulator_autopilot`; telemetry is :mod:`px4_emulator_streams`.
+
+Physics: ``VehicleSim`` stepped at its physics rate in lockstep with emulator time (= PX4 boot
+time), paced by the wall clock; a flat ground at z = 0 (the sim itself has none). Peers are the
+addresses that sent a valid MAVLink packet (plus ``--remote``); datagrams that hold no valid
+packet are ignored and counted (reported in SYS_STATUS.errors_comm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import select
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from aerial_station.backends import px4_mapping as mp
+from aerial_station.backends.px4_config import load_signing_key
+from aerial_station.vehicle import load_vehicle
+from sim_backend import px4_emulator_streams as streams
+from sim_backend.px4_emulator_autopilot import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_UNSUPPORTED,
+    Autopilot,
+    Setpoint,
+)
+from sim_backend.vehicle_config import VehicleSimConfig
+from sim_backend.vehicle_sim import VehicleSim
+from teleop.config import doc
+
+M = mavlink2
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """Settings of ``teleop px4-emulator``."""
+
+    bind: str = field(default="127.0.0.1", metadata=doc("UDP address to listen on"))
+    port: int = field(default=14580, metadata=doc("UDP port to listen on (PX4 SITL onboard port)"))
+    remote: str = field(default="", metadata=doc("HOST:PORT to stream to from the start (like PX4's -o)"))
+    system_id: int = field(default=1, metadata=doc("autopilot system id"))
+    com_of_loss_t: float = field(default=1.0, metadata=doc("PX4 COM_OF_LOSS_T: offboard loss timeout [s]"))
+    com_obl_rc_act: int = field(default=0, metadata=doc("PX4 COM_OBL_RC_ACT: offboard loss action"))
+    prearm_error: str = field(default="", metadata=doc("if set, arming is refused with this reason"))
+    tilt_range: float = field(default=math.pi / 2, metadata=doc("tilt at full-scale actuator control [rad]"))
+    signing_key_file: str = field(default="", metadata=doc("MAVLink 2 signing key; empty: unsigned"))
+    duration: float = field(default=0.0, metadata=doc("stop after this long [s]; 0: run until killed"))
+
+
+class Px4Emulator:
+    def __init__(self, config: EmulatorConfig | None = None, sim: VehicleSim | None = None):
+        self.config = c = config or EmulatorConfig()
+        vehicle = load_vehicle()
+        sim_cfg = VehicleSimConfig(p0_world=(0.0, 0.0, 0.0), start_hovering=False)
+        self.sim = sim or VehicleSim(vehicle, sim_cfg)
+        self.params = {"COM_OF_LOSS_T": c.com_of_loss_t, "COM_OBL_RC_ACT": c.com_obl_rc_act}
+        self.ap = Autopilot(vehicle, params=self.params, tilt_range=c.tilt_range, prearm_error=c.prearm_error)
+        self.max_total = vehicle.n_rotors * vehicle.T_max
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((c.bind, c.port))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self._key = load_signing_key(c.signing_key_file) if c.signing_key_file else None
+        self.out = self._mav()
+        self.out.file = self
+        self.peers: list[tuple[str, int]] = []
+        if c.remote:
+            host, port = c.remote.rsplit(":", 1)
+            self.peers.append((host, int(port)))
+        self._parsers: dict[tuple[str, int], M.MAVLink] = {}
+        self.bad_datagrams = 0
+        self.rates = {k: 1.0 / v for k, v in streams.DEFAULT_RATES.items()}
+        self._next = dict.fromkeys(self.rates, 0.0)
+        self._acc_body = np.zeros(3)
+        self._ground_t = 0.0
+
+    def _mav(self) -> M.MAVLink:
+        mav = M.MAVLink(None, srcSystem=self.config.system_id, srcComponent=1)
+        mav.robust_parsing = True
+        if self._key is not None:
+            mav.signing.secret_key = self._key
+            mav.signing.sign_outgoing = True
+            mav.signing.link_id = 0
+            mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        return mav
+
+    @property
+    def t(self) -> float:
+        return self.sim.t
+
+    # ---- UDP ----------------------------------------------------------------------------------------
+
+    def write(self, buf: bytes) -> None:  # the pymavlink "file" interface
+        for peer in self.peers:
+            try:
+                self.sock.sendto(buf, peer)
+            except OSError:
+                pass
+
+    def send(self, msg) -> None:
+        self.out.send(msg)
+
+    def _receive(self) -> None:
+        for _ in range(200):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            parser = self._parsers.get(addr)
+            if parser is None:
+                if len(self._parsers) > 64:
+                    self._parsers.clear()
+                parser = self._parsers[addr] = self._mav()
+            try:
+                msgs = parser.parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 - garbage never takes the emulator down
+                msgs = []
+            good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+            if not good:
+                self.bad_datagrams += 1
+                continue
+            if addr not in self.peers:
+                self.peers.append(addr)
+            for m in good:
+                try:
+                    self._handle(m)
+                except Exception as exc:  # noqa: BLE001
+                    self._log(f"error handling {m.get_type()}: {exc!r}")
+
+    # ---- messages in ----------------------------------------------------------------------------------
+
+    def _handle(self, m) -> None:
+        kind = m.get_type()
+        sysid = self.config.system_id
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if m.target_system in (0, sysid):
+                self._command(m)
+        elif kind == "SET_ATTITUDE_TARGET" and m.target_system in (0, sysid):
+            self._attitude_target(m)
+        elif kind == "SET_ACTUATOR_CONTROL_TARGET" and m.target_system in (0, sysid):
+            sp = Setpoint(**{k: v for k, v in vars(self.ap.sp).items()})
+            sp.kind = "actuator"
+            arr = np.array(m.controls, dtype=float)
+            if np.all(np.isfinite(arr)):
+                if m.group_mlx == 0:
+                    sp.rotor_controls = arr
+                elif m.group_mlx == 1:
+                    sp.tilt_controls = arr
+                self.ap.on_setpoint(sp, self.t)
+        elif kind == "TIMESYNC":
+            if m.tc1 == 0:
+                self.send(M.MAVLink_timesync_message(int(self.t * 1e9), m.ts1))
+        elif kind == "PARAM_REQUEST_LIST":
+            for i, name in enumerate(self.params):
+                self._param_value(name, i)
+        elif kind == "PARAM_REQUEST_READ":
+            names = list(self.params)
+            pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+            if pid in self.params:
+                self._param_value(pid, names.index(pid))
+            elif 0 <= m.param_index < len(names):
+                self._param_value(names[m.param_index], m.param_index)
+        elif kind == "PARAM_SET":
+            pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+            if pid in self.params:
+                is_int = pid == "COM_OBL_RC_ACT"
+                ptype = M.MAV_PARAM_TYPE_INT32 if is_int else m.param_type
+                value = streams.param_decode(m.param_value, ptype)
+                self.params[pid] = int(value) if is_int else float(value)
+                self._log(f"param {pid} = {self.params[pid]}")
+                self._param_value(pid, list(self.params).index(pid))
+
+    def _param_value(self, name: str, index: int) -> None:
+        value, ptype = streams.param_encode(self.params[name], name == "COM_OBL_RC_ACT")
+        self.send(M.MAVLink_param_value_message(name.encode(), value, ptype, len(self.params), index))
+
+    def _attitude_target(self, m) -> None:
+        try:
+            R_d = mp.R_world_body_from_quat_ned_frd(m.q)
+        except ValueError:
+            return
+        if m.type_mask & mp.TYPEMASK_THRUST_BODY_SET:
+            tb = mp.thrust_body_from_msgbuf(m.get_msgbuf())
+            if tb is None:
+                return
+            force = mp.force_body_flu(np.clip(tb, -1, 1), self.max_total)
+            kind = "thrust_body"
+        else:
+            force = np.array([0.0, 0.0, float(np.clip(m.thrust, 0, 1)) * self.max_total])
+            kind = "attitude"
+        if not mp.all_finite(force):
+            return
+        self.ap.on_setpoint(Setpoint(kind=kind, R_world_body_d=R_d, force_body=force), self.t)
+
+    def _command(self, m) -> None:
+        cmd, t = m.command, self.t
+        text = ""
+        if cmd == M.MAV_CMD_DO_SET_MODE:
+            if not int(m.param1) & mp.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                result, text = MAV_RESULT_UNSUPPORTED, "Only custom (PX4) modes are supported"
+            else:
+                result, text = self.ap.set_mode(int(m.param2), int(m.param3), t)
+        elif cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            result, text = self.ap.arm(m.param1 > 0.5, int(m.param2) == 21196, t)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            result, text = self.ap.set_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LAND, t)
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(int(m.param1), m.param2)
+        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            result = self._request_message(int(m.param1))
+        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = self._request_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        else:
+            result = MAV_RESULT_UNSUPPORTED
+        if text:  # like PX4: the reason first (mavlink_log_critical), then the ack
+            self.send(M.MAVLink_statustext_message(M.MAV_SEVERITY_CRITICAL, text.encode()[:50]))
+            self._log(text)
+        self.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> int:
+        if msg_id not in streams.DEFAULT_RATES:
+            return MAV_RESULT_UNSUPPORTED
+        if interval_us < 0:
+            self.rates[msg_id] = math.inf
+        elif interval_us == 0:
+            self.rates[msg_id] = 1.0 / streams.DEFAULT_RATES[msg_id]
+        else:
+            self.rates[msg_id] = max(interval_us * 1e-6, 1e-3)
+        self._next[msg_id] = self.t
+        return MAV_RESULT_ACCEPTED
+
+    def _request_message(self, msg_id: int) -> int:
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send(streams.autopilot_version())
+            return MAV_RESULT_ACCEPTED
+        if msg_id in streams.DEFAULT_RATES:
+            self._next[msg_id] = self.t
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_UNSUPPORTED
+
+    # ---- loop ----------------------------------------------------------------------------------------
+
+    def _log(self, text: str) -> None:
+        print(json.dumps({"t": round(self.t, 4), "event": text}), flush=True)
+
+    def _physics_step(self, k: int, dt: float, ctrl_every: int) -> None:
+        if k % ctrl_every == 0:
+            s = self.sim.read_state()
+            self.ap.tick(self.t, s)
+            self.sim.write_command(self.ap.control(self.t, dt * ctrl_every, s))
+        self.sim.step()
+        b = self.sim.body
+        if b.p_world[2] < 0.0:  # flat ground at z = 0: no penetration, no bounce
+            p = b.p_world.copy()
+            p[2] = 0.0
+            v = b.v_world()
+            R = b.R_world_body
+            yaw = math.atan2(R[1, 0], R[0, 0])
+            R0 = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+            b.set_state(p, R0, np.array([0.0, 0.0, 0.0]) if v[2] < 0 else v, np.zeros(3))
+            self._ground_t = self.t
+        self.ap.set_landed(self.t - self._ground_t < 0.1 and b.p_world[2] < 0.02)
+
+    def _stream(self) -> None:
+        s = self.sim.read_state()
+        t = self.t
+        if self.ap.landed:
+            self._acc_body = s.R_world_body.T @ np.array([0.0, 0.0, 9.81])
+        else:
+            self._acc_body = self.sim.w_act[:3] / self.sim.params.mass
+        for msg_id, period in self.rates.items():
+            if t < self._next[msg_id] or not math.isfinite(period):
+                continue
+            self._next[msg_id] = max(self._next[msg_id] + period, t)
+            if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+                msg = streams.heartbeat(self.ap.main, self.ap.sub, self.ap.armed, not self.ap.landed)
+            elif msg_id == M.MAVLINK_MSG_ID_TIMESYNC:
+                msg = M.MAVLink_timesync_message(0, int(t * 1e9))
+            else:
+                msg = streams.telemetry(msg_id, t, s, landed=self.ap.landed, acc_body=self._acc_body,
+                                        errors_comm=self.bad_datagrams)
+            if msg is not None:
+                try:
+                    self.send(msg)
+                except Exception as exc:  # noqa: BLE001 - one bad message must not stop the streams
+                    self._log(f"error sending {msg.get_type()}: {exc!r}")
+        for sev, text in self.ap.statustext:
+            self.send(M.MAVLink_statustext_message(sev, text.encode()[:50]))
+            self._log(text)
+        self.ap.statustext.clear()
+        for e in self.ap.events:
+            self._log(e)
+        self.ap.events.clear()
+
+    def run(self) -> None:
+        dt = self.sim.dt
+        ctrl_every = max(1, round(0.004 / dt))  # inner loop at 250 Hz
+        self._log(f"px4-emulator listening on udp {self.config.bind}:{self.port}")
+        wall0 = time.monotonic()
+        k = 0
+        try:
+            while self.config.duration <= 0 or self.t < self.config.duration:
+                self._receive()
+                target = time.monotonic() - wall0
+                steps = 0
+                while self.t + dt <= target + 1e-9 and steps < 50:
+                    self._physics_step(k, dt, ctrl_every)
+                    k += 1
+                    steps += 1
+                if target - self.t > 0.05:  # far behind the wall clock: drop time rather than spiral
+                    wall0 += target - self.t
+                self._stream()
+                wait = wall0 + self.t + dt - time.monotonic()
+                if wait > 0:
+                    select.select([self.sock], [], [], wait)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.sock.close()
+
+
+def run(*, config: EmulatorConfig) -> None:
+    Px4Emulator(config).run()
+
+
+def _args_to_config(a: argparse.Namespace) -> EmulatorConfig:
+    return EmulatorConfig(bind=a.bind, port=a.port, remote=a.remote, system_id=a.system_id,
+                          com_of_loss_t=a.com_of_loss_t, com_obl_rc_act=a.com_obl_rc_act,
+                          prearm_error=a.prearm_error, signing_key_file=a.signing_key_file,
+                          duration=a.duration)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = EmulatorConfig()
+    p.add_argument("--bind", default=d.bind)
+    p.add_argument("--port", type=int, default=d.port)
+    p.add_argument("--remote", default=d.remote, help="HOST:PORT to stream to before any peer speaks")
+    p.add_argument("--system-id", type=int, default=d.system_id)
+    p.add_argument("--com-of-loss-t", type=float, default=d.com_of_loss_t)
+    p.add_argument("--com-obl-rc-act", type=int, default=d.com_obl_rc_act)
+    p.add_argument("--prearm-error", default=d.prearm_error, help="refuse arming with this reason")
+    p.add_argument("--signing-key-file", default=d.signing_key_file)
+    p.add_argument("--duration", type=float, default=d.duration)
+
+
+def register(subparsers) -> None:
+    """Entry point for ``teleop px4-emulator`` (group ``omniteleop.commands``)."""
+    p = subparsers.add_parser("px4-emulator", help="PX4-compatible MAVLink autopilot emulator (vehicle sim)")
+    add_arguments(p)
+    p.set_defaults(func=lambda a: run(config=_args_to_config(a)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="px4-emulator", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    run(config=_args_to_config(p.parse_args(argv)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

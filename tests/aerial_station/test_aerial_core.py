@@ -1,0 +1,169 @@
+import dataclasses
+
+import numpy as np
+import pytest
+from aerial_plant import RigidBody
+
+from aerial_station.core import AerialCore
+from aerial_station.params import AerialCoreParams, load_core_params
+from aerial_station.vehicle import VehicleParams
+from teleop.lie import rot_y
+
+V = VehicleParams()
+Z3 = np.zeros(3)
+
+
+def fly(core, rb, xi_c, seconds, engaged=True, substeps=4):
+    out = None
+    for _ in range(int(round(seconds / core.dt))):
+        out = core.step(rb.p, rb.v, rb.R, rb.Om, xi_c, engaged)
+        w = core.alloc.rotors_to_wrench(out.thrust, out.tilt)
+        for _ in range(substeps):
+            rb.step(w, core.dt / substeps)
+    return out
+
+
+def test_default_toml_equals_defaults():
+    assert load_core_params() == AerialCoreParams()
+
+
+def test_hold_keeps_desired_pose():
+    core, rb = AerialCore(V), RigidBody(V.mass, V.inertia, p=(1.0, 2.0, 3.0))
+    out = fly(core, rb, np.zeros(6), 2.0)
+    assert np.allclose(core.desired.p_d, [1, 2, 3], atol=1e-9)
+    assert np.allclose(core.desired.R_d, np.eye(3), atol=1e-9)
+    assert np.linalg.norm(rb.p - [1, 2, 3]) < 1e-3
+    assert np.all(out.diag.thrust_margin > 0) and not out.diag.saturation_active
+    assert np.allclose(out.feedback_world, 0, atol=1e-9)
+
+
+def test_velocity_command_is_tracked_within_bounds():
+    core, rb = AerialCore(V), RigidBody(V.mass, V.inertia)
+    xi_c = np.array([0.3, 0, 0, 0, 0, 0.2])
+    fly(core, rb, xi_c, 3.0)
+    assert np.allclose(rb.v, [0.3, 0, 0], atol=0.02)
+    assert np.allclose(rb.R @ rb.Om, [0, 0, 0.2], atol=0.02)
+    assert np.all(np.abs(core.diag.e_p) < 0.025)  # inside the interaction bound
+
+
+def test_blocked_motion_feeds_back_against_command():
+    """A stiff wall at x = 0.05 blocks +x motion: feedback points -x (paper Sec. IV.C)."""
+    core, rb = AerialCore(V), RigidBody(V.mass, V.inertia)
+    xi_c = np.array([0.3, 0, 0, 0, 0, 0])
+    fbx = []
+    for _ in range(600):
+        out = core.step(rb.p, rb.v, rb.R, rb.Om, xi_c, True)
+        w = core.alloc.rotors_to_wrench(out.thrust, out.tilt)
+        for _ in range(4):
+            pen = rb.p[0] - 0.05
+            rb.f_ext = np.array([-(4000.0 * pen + 200.0 * rb.v[0]) if pen > 0 else 0.0, 0, 0])
+            rb.step(w, core.dt / 4)
+        fbx.append(out.feedback_world[0])
+    assert rb.p[0] < 0.06
+    assert np.mean(fbx[-200:]) < -0.5  # sustained -x feedback while pushing into the wall
+    assert np.all(core.out.thrust <= V.T_max)
+
+
+# at 90 deg pitch the default vehicle needs 10.5 N on rotors 2 and 5 (min-norm allocation) > T_max, so
+# the frame tests use a stronger copy: the saturation filter must not move the desired state here
+STRONG = dataclasses.replace(V, T_max=20.0)
+
+
+@pytest.mark.parametrize("pitch", [0.0, np.pi / 2])
+def test_world_feedback_direction_independent_of_attitude(pitch):
+    """Same world-frame displacement (pushed +x) -> +x world-frame feedback at any attitude."""
+    core = AerialCore(STRONG)
+    R = rot_y(pitch)
+    core.step(Z3, Z3, R, Z3, np.zeros(6))  # anchor
+    out = core.step(np.array([0.1, 0, 0]), Z3, R, Z3, np.zeros(6))
+    assert not out.diag.saturation_active
+    fw = out.filter_feedback.interaction_world
+    assert fw[0] > 0 and np.allclose(fw[1:], 0, atol=1e-12)
+    assert out.feedback_world[0] > 0
+    assert fw[0] == pytest.approx(np.linalg.norm(out.filter_feedback.interaction_body[:3]))
+
+
+def test_world_feedback_identical_at_0_and_90_deg_pitch():
+    fws = []
+    for pitch in (0.0, np.pi / 2):
+        core = AerialCore(STRONG)
+        core.step(Z3, Z3, rot_y(pitch), Z3, np.zeros(6))
+        out = core.step(np.array([0.1, 0, 0.05]), Z3, rot_y(pitch), Z3, np.zeros(6))
+        fws.append(out.feedback_world[:3].copy())
+    assert np.allclose(fws[0], fws[1], atol=1e-12)
+    assert fws[0][0] > 0 and fws[0][2] > 0
+
+
+def test_non_finite_input_is_flagged_and_repeats_last_command():
+    core = AerialCore(V)
+    good = core.step(Z3, Z3, np.eye(3), Z3, np.zeros(6))
+    thrust = good.thrust.copy()
+    for bad in (np.array([np.nan, 0, 0]), np.array([np.inf, 0, 0])):
+        out = core.step(bad, Z3, np.eye(3), Z3, np.zeros(6))
+        assert not out.diag.input_ok
+        assert np.array_equal(out.thrust, thrust) and np.all(np.isfinite(out.tilt))
+        assert np.all(out.feedback_world == 0)
+    out = core.step(Z3, Z3, np.eye(3), Z3, np.full(6, np.nan))
+    assert not out.diag.input_ok and np.all(np.isfinite(out.thrust))
+    assert core.step(Z3, Z3, np.eye(3), Z3, np.zeros(6)).diag.input_ok
+
+
+def test_first_step_non_finite_gives_hover_command():
+    core = AerialCore(V)
+    out = core.step(np.full(3, np.nan), Z3, np.eye(3), Z3, np.zeros(6))
+    assert not out.diag.input_ok
+    assert np.allclose(out.thrust, V.mass * 9.81 / 6)
+
+
+def test_engage_edge_reanchors_and_disengaged_gives_no_feedback():
+    core = AerialCore(V)
+    out = core.step(Z3, Z3, np.eye(3), Z3, np.array([1.0, 0, 0, 0, 0, 0]), engaged=False)
+    assert np.all(out.feedback_world == 0) and np.allclose(core.desired.xi_d, 0)
+    p1, R1 = np.array([0.5, 0.1, 1.0]), rot_y(0.3)
+    core.step(p1, Z3, R1, Z3, np.zeros(6), engaged=True)
+    assert np.allclose(core.desired.p_d, p1) and np.allclose(core.desired.R_d, R1)
+
+
+def test_dob_feedback_points_with_external_force():
+    params = dataclasses.replace(AerialCoreParams(), feedback="dob")
+    core, rb = AerialCore(V, params), RigidBody(V.mass, V.inertia)
+    fly(core, rb, np.zeros(6), 1.2)  # hover average
+    rb.f_ext = np.array([3.0, 0, 0])
+    out = fly(core, rb, np.zeros(6), 0.5)
+    assert out.feedback_world[0] > 0.3 * 0.2 * 3.0
+    assert abs(out.feedback_world[1]) < 0.1 * out.feedback_world[0]
+
+
+def test_none_feedback_is_zero():
+    params = dataclasses.replace(AerialCoreParams(), feedback="none")
+    core = AerialCore(V, params)
+    core.step(Z3, Z3, np.eye(3), Z3, np.zeros(6))
+    out = core.step(np.array([0.2, 0, 0]), Z3, np.eye(3), Z3, np.zeros(6))
+    assert np.all(out.feedback_world == 0) and out.diag.interaction_active
+
+
+def compare_paths(solver, noise, steps=150):
+    fast = AerialCore(V)
+    slow = AerialCore(V, dataclasses.replace(AerialCoreParams(), solver=solver))
+    rb = RigidBody(V.mass, V.inertia)
+    rng = np.random.default_rng(0)
+    n_sat = 0
+    for k in range(steps):
+        xi_c = np.array([0.3, -0.1, 0.05, 0.0, 0.0, 0.2]) * np.sin(k / 20) + noise * rng.normal(size=6)
+        a = fast.step(rb.p, rb.v, rb.R, rb.Om, xi_c)
+        ta, fa = a.thrust.copy(), a.feedback_world.copy()
+        n_sat += a.diag.saturation_active
+        b = slow.step(rb.p, rb.v, rb.R, rb.Om, xi_c)
+        assert np.allclose(ta, b.thrust, atol=1e-6) and np.allclose(fa, b.feedback_world, atol=1e-6)
+        rb.f_ext = np.array([0.0, 0.0, 0.0]) if k < 60 else np.array([6.0, 0, 0])
+        w = fast.alloc.rotors_to_wrench(ta, a.tilt)
+        for _ in range(4):
+            rb.step(w, 0.005 / 4)
+    return n_sat
+
+
+def test_qpsolvers_paths_match_fast_path():
+    assert compare_paths("clarabel", 0.0) >= 0
+    # a noisy command keeps the saturation filter (and its guard cuts) busy: the same QPs through
+    # qpsolvers/DAQP give the same answers (clarabel's interior point is only ~1e-5 accurate there)
+    assert compare_paths("daqp", 0.01) > 50

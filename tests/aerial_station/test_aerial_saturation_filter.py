@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+from aerial_plant import kkt_residual
+
+from aerial_station.allocation import Allocation
+from aerial_station.saturation_filter import SaturationFilter, SaturationFilterParams, nominal_jerk
+from aerial_station.vehicle import VehicleParams
+from teleop.lie import GRAVITY, exp_so3
+
+V = VehicleParams()
+AL = Allocation(V)
+
+
+def hover_maps(R=None):
+    """A_i, b_i (eq. 4) with G = blockdiag(m R^T, J) and w0 = hover wrench."""
+    R = np.eye(3) if R is None else R
+    G = np.zeros((6, 6))
+    G[:3, :3] = V.mass * R.T
+    G[3:, 3:] = V.J
+    w0 = np.concatenate([R.T @ np.array([0, 0, V.mass * GRAVITY]), np.zeros(3)])
+    return AL.B_pinv_rotors @ G, AL.B_pinv_rotors @ w0
+
+
+def random_case(rng):
+    A, b = hover_maps(exp_so3(rng.normal(size=3)))
+    dxi = rng.normal(size=6) * rng.uniform(0, 6)
+    T = A @ dxi + b
+    jerk_nom = rng.normal(size=6) * rng.uniform(10, 3000)
+    return jerk_nom, A, T
+
+
+def test_paper_filter_satisfies_cbf_and_kkt():
+    rng = np.random.default_rng(0)
+    f = SaturationFilter(SaturationFilterParams(guard_cuts=0, W_s=(1, 1, 2, 3, 3, 1)))
+    n_active = 0
+    for _ in range(2000):
+        jerk_nom, A, T = random_case(rng)
+        r = f.solve(jerk_nom, A, T, V.T_max)
+        if not r.feasible:
+            continue
+        C, d = f.constraints(A, T, V.T_max)
+        assert np.all(C @ r.jerk <= d + 1e-6 * (1 + np.abs(d)))  # eq. (27) for every rotor
+        viol, stat = kkt_residual(f.H, -f.H @ jerk_nom, C, d, r.jerk, tol=1e-6)
+        assert stat < 1e-6 * (1 + np.linalg.norm(jerk_nom))
+        n_active += r.active
+    assert n_active > 200
+
+
+def test_guarded_filter_kkt_and_discrete_bound():
+    rng = np.random.default_rng(1)
+    f = SaturationFilter()
+    for _ in range(1000):
+        jerk_nom, A, T = random_case(rng)
+        r = f.solve(jerk_nom, A, T, V.T_max)
+        assert r.feasible
+        m = r.n_constraints
+        C, d = f.C_all[:m], f.d_all[:m]
+        assert np.all(C @ r.jerk <= d + 1e-6 * (1 + np.abs(d)))
+        viol, stat = kkt_residual(f.H, -f.H @ jerk_nom, C, d, r.jerk, tol=1e-6)
+        assert stat < 1e-6 * (1 + np.linalg.norm(jerk_nom))
+        Tn = T + f.params.dt * (A @ r.jerk)
+        assert np.all(np.linalg.norm(Tn, axis=1) <= f.r + 1e-3)  # discrete CBF disk, small cut residual
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "daqp"])
+def test_fast_path_equals_qpsolvers(solver):
+    rng = np.random.default_rng(2)
+    for guard in (0, 8):
+        fast = SaturationFilter(SaturationFilterParams(guard_cuts=guard))
+        slow = SaturationFilter(SaturationFilterParams(guard_cuts=guard, solver=solver))
+        for _ in range(200):
+            jerk_nom, A, T = random_case(rng)
+            a = fast.solve(jerk_nom, A, T, V.T_max).jerk.copy()
+            b = slow.solve(jerk_nom, A, T, V.T_max)
+            assert b.feasible
+            # paper QP: the same minimiser; guarded: cut sequences may differ within the cut residual
+            tol = 1e-6 if guard == 0 else 1e-3
+            assert np.allclose(a, b.jerk, atol=tol * (1 + np.abs(jerk_nom).max()))
+
+
+def test_at_or_over_limit_demands_strict_decrease():
+    f = SaturationFilter()
+    A, b = hover_maps()
+    for T_norm in (V.T_max, V.T_max + 0.5, V.T_max + 5.0):
+        T = b / np.linalg.norm(b, axis=1, keepdims=True) * T_norm  # every rotor at/over the limit
+        C, d = f.constraints(A, T, V.T_max)
+        assert np.all(np.isfinite(d)) and np.all(d < 0)
+        r = f.solve(np.array([0, 0, 50.0, 0, 0, 0]), A, T, V.T_max)  # nominal: climb harder
+        assert r.feasible and np.all(np.isfinite(r.jerk))
+        dT = A @ r.jerk
+        assert np.all(np.einsum("ik,ik->i", T, dT) < 0)  # d||T_i||^2/dt < 0 on every rotor
+
+
+def test_infeasible_is_flagged_finite_and_uses_fallback():
+    f = SaturationFilter()
+    A, b = hover_maps()
+    A = A.copy()
+    A[0] = 0.0  # rotor 1 cannot be influenced by the jerk ...
+    T = b.copy()
+    T[0] = [V.T_max + 1.0, 0.0]  # ... and is over its limit: 0 <= d_1 < 0 is infeasible
+    fallback = np.array([-1.0, 0, 0, 0, 0, 0])
+    r = f.solve(np.ones(6), A, T, V.T_max, jerk_fallback=fallback)
+    assert not r.feasible and r.status != "ok"
+    assert np.array_equal(r.jerk, fallback)
+    r = f.solve(np.ones(6), A, T, V.T_max, jerk_fallback=np.full(6, np.nan))
+    assert not r.feasible and np.array_equal(r.jerk, np.zeros(6))
+    r = f.solve(np.ones(6), A, T, V.T_max)
+    assert np.all(np.isfinite(r.jerk))
+
+
+def test_double_integrator_push_keeps_thrust_bounded():
+    """Ideal plant: T_i = A_i dxi + b_i, dxi integrated from the filtered jerk while the reference keeps
+    asking for more velocity (sideways and up). Every ||T_i|| stays within T_max (small cut margin)."""
+    dt = 0.005
+    f = SaturationFilter()
+    A, b = hover_maps()
+    xi, dxi = np.zeros(6), np.zeros(6)
+    worst = 0.0
+    for k in range(600):
+        xi_1 = np.array([2.0, -1.0, 1.5, 0.5, 0.3, 1.0]) * (1 + k / 100)
+        jerk_nom = nominal_jerk(xi_1, xi, dxi, dt, dt)
+        T = A @ dxi + b
+        r = f.solve(jerk_nom, A, T, V.T_max)
+        assert r.feasible
+        dxi = dxi + dt * r.jerk
+        xi = xi + dt * dxi
+        worst = max(worst, np.linalg.norm(A @ dxi + b, axis=1).max())
+    assert worst <= V.T_max + 1e-3
+    assert worst > 0.9 * V.T_max  # it really was pushed to the limit
+    # without the filter the same push saturates immediately
+    assert np.linalg.norm(A @ (dt * nominal_jerk(xi_1, np.zeros(6), np.zeros(6), dt, dt)) + b, axis=1).max() > 20
+
+
+def test_nominal_jerk_is_deadbeat_with_Tc_equal_dt():
+    dt = 0.005
+    xi_1, xi_e, dxi_e = np.arange(6.0), np.ones(6), -np.ones(6)
+    j = nominal_jerk(xi_1, xi_e, dxi_e, dt, dt)
+    dxi = dxi_e + dt * j
+    assert np.allclose(xi_e + dt * dxi, xi_1)

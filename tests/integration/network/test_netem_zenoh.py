@@ -1,0 +1,62 @@
+"""Zenoh peers in two namespaces across the emulated link (explicit endpoints, scouting off)."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from teleop.netem import two_hosts
+
+pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("netns_ok")]
+SCRIPT = str(Path(__file__).with_name("zenoh_pingpong.py"))
+
+
+def _p99(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+
+
+def _pingpong(net, proto: str, count: int) -> dict:
+    endpoint = f"{proto}/{net.b.addr}:7447"
+    pong = net.b.popen([sys.executable, SCRIPT, "pong", "--listen", endpoint],
+                       stdout=subprocess.PIPE, text=True)
+    assert pong.stdout.readline().strip() == "READY"
+    out = net.a.run([sys.executable, SCRIPT, "ping", "--connect", endpoint, "--count", str(count)],
+                    timeout=90)
+    result = json.loads(out.stdout)
+    assert result["ready"], f"zenoh {proto} session over the emulated link never came up"
+    return result
+
+
+def test_zenoh_rtt_is_twice_the_injected_one_way_delay():
+    with two_hosts(delay_ms=20) as net:
+        r = _pingpong(net, "tcp", count=200)
+    rtt = r["rtt_ms"]
+    print(f"zenoh tcp, 20 ms one-way: median RTT {statistics.median(rtt):.1f} ms, min {min(rtt):.1f} ms")
+    assert r["received"] == 200
+    assert min(rtt) >= 40.0 - 0.5
+    assert abs(statistics.median(rtt) - 40.0) < 5.0
+
+
+def test_tcp_vs_udp_endpoints_at_one_percent_loss():
+    """Finding recorded in deploy/README.md: at 1% loss each way, reliable TCP delivers everything but
+    head-of-line blocking stretches the tail; UDP (best effort) drops ~2% of round trips and keeps the
+    tail at the propagation delay."""
+    results = {}
+    for proto in ("tcp", "udp"):
+        with two_hosts(delay_ms=20, jitter_ms=5, loss=0.01, seed=1) as net:
+            results[proto] = _pingpong(net, proto, count=600)
+    for proto, r in results.items():
+        rtt = r["rtt_ms"]
+        print(f"zenoh {proto}: delivered {r['received']}/{r['sent']}, "
+              f"median {statistics.median(rtt):.1f} ms, p99 {_p99(rtt):.1f} ms, max {max(rtt):.1f} ms")
+    tcp, udp = results["tcp"], results["udp"]
+    assert tcp["received"] == tcp["sent"]  # TCP retransmits every loss
+    assert 0.9 * udp["sent"] <= udp["received"] < udp["sent"]  # ~2% of round trips lost (1% each way)
+    assert _p99(tcp["rtt_ms"]) > _p99(udp["rtt_ms"])  # retransmission + head-of-line blocking
+    assert max(udp["rtt_ms"]) < 2 * (20 + 5) + 15  # UDP never waits for a retransmission

@@ -1,0 +1,88 @@
+"""Zenoh ping/pong probe run inside a test namespace (a script, not a test module).
+
+  python zenoh_pingpong.py pong --listen tcp/10.231.1.2:7447
+  python zenoh_pingpong.py ping --connect tcp/10.231.1.2:7447 --count 600 --interval 0.005
+
+Peers with scouting off and explicit endpoints. `ping` waits until the path works (first echo), then
+sends `count` stamped messages open-loop at `interval` (200 Hz = the command rate) and prints JSON:
+sent, received, rtt_ms (per echoed message).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import threading
+import time
+
+import zenoh
+
+PING, PONG = "omniteleop/test/cmd/ping", "omniteleop/test/feedback/pong"
+_HDR = struct.Struct("!Id")
+
+
+def session(listen: list[str], connect: list[str]) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    return zenoh.open(conf)
+
+
+def pong(args: argparse.Namespace) -> None:
+    s = session(args.listen, args.connect)
+    pub = s.declare_publisher(PONG, express=True)
+    s.declare_subscriber(PING, lambda sample: pub.put(sample.payload.to_bytes()))
+    print("READY", flush=True)
+    while True:
+        time.sleep(3600)
+
+
+def ping(args: argparse.Namespace) -> None:
+    s = session(args.listen, args.connect)
+    rtts: dict[int, float] = {}
+    got_any = threading.Event()
+
+    def on_pong(sample: zenoh.Sample) -> None:
+        seq, sent = _HDR.unpack_from(sample.payload.to_bytes())
+        rtts.setdefault(seq, (time.monotonic() - sent) * 1000.0)
+        got_any.set()
+
+    s.declare_subscriber(PONG, on_pong)
+    pub = s.declare_publisher(PING, express=True)
+    deadline = time.monotonic() + args.warmup
+    while not got_any.is_set() and time.monotonic() < deadline:  # path up and both sides declared
+        pub.put(_HDR.pack(0xFFFFFFFF, time.monotonic()))
+        got_any.wait(0.1)
+    ready = got_any.is_set()
+    time.sleep(0.2)
+    rtts.clear()
+    start = time.monotonic()
+    for seq in range(args.count if ready else 0):
+        time.sleep(max(0.0, start + seq * args.interval - time.monotonic()))
+        pub.put(_HDR.pack(seq, time.monotonic()))
+    time.sleep(args.wait)
+    rtts.pop(0xFFFFFFFF, None)
+    print(json.dumps({"ready": ready, "sent": args.count, "received": len(rtts),
+                      "rtt_ms": [rtts[k] for k in sorted(rtts)]}), flush=True)
+    s.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("role", choices=["ping", "pong"])
+    parser.add_argument("--listen", action="append", default=[])
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--count", type=int, default=200)
+    parser.add_argument("--interval", type=float, default=0.005)
+    parser.add_argument("--wait", type=float, default=1.0)
+    parser.add_argument("--warmup", type=float, default=15.0)
+    args = parser.parse_args()
+    pong(args) if args.role == "pong" else ping(args)
+
+
+if __name__ == "__main__":
+    main()

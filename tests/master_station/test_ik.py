@@ -1,0 +1,74 @@
+"""DLS IK with null-space projection: reaches reachable poses, respects joint limits on unreachable ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from master_station.arm_model import ArmModel
+from master_station.ik import DlsIK, IKParams
+
+
+def _random_postures(model, n, seed=3):
+    rng = np.random.default_rng(seed)
+    mid = model.q_neutral
+    half = 0.5 * (model.q_upper - model.q_lower)
+    out = []
+    while len(out) < n:
+        q = mid + rng.uniform(-0.4, 0.4, 7) * half
+        if np.all(q > model.q_lower + 0.2) and np.all(q < model.q_upper - 0.2):
+            out.append(q)
+    return out
+
+
+def test_reaches_reachable_poses_to_1_mm_and_half_a_degree():
+    model = ArmModel()
+    ik = DlsIK(model, IKParams())
+    for q_true in _random_postures(model, 8):
+        p, R = model.fk(q_true)
+        q, ok = ik.solve(p, R, q_init=model.q_neutral)
+        p_ik, R_ik = model.fk(q)
+        assert ok
+        assert np.linalg.norm(p_ik - p) < 1e-3
+        assert np.degrees(np.linalg.norm(pin.log3(R_ik.T @ R))) < 0.5
+        assert np.all(q >= model.q_lower) and np.all(q <= model.q_upper)
+
+
+def test_unreachable_targets_stay_within_joint_limits():
+    model = ArmModel()
+    ik = DlsIK(model, IKParams())
+    p0, R0 = model.fk(model.q_neutral)
+    for p in ([1.5, 0.0, 0.5], [0.0, 0.0, -1.0], [0.0, 0.0, 0.02]):
+        q, ok = ik.solve(np.array(p), R0 @ pin.exp3(np.array([0.0, 2.5, 0.0])), q_init=model.q_neutral)
+        assert not ok
+        assert np.all(np.isfinite(q))
+        assert np.all(q >= model.q_lower) and np.all(q <= model.q_upper)
+
+
+def test_null_space_keeps_the_comfortable_posture_at_the_neutral_pose():
+    """Target = the neutral handle pose: the redundant DoF settles at the comfortable posture."""
+    model = ArmModel()
+    ik = DlsIK(model, IKParams())
+    p0, R0 = model.fk(model.q_neutral)
+    q_start = model.q_neutral + np.array([0.3, 0.0, -0.3, 0.0, 0.2, 0.0, 0.0])
+    ik.reset(q_start)
+    for _ in range(3000):
+        ik.iterate(p0, R0)
+    p, R = model.fk(ik.q)
+    assert np.linalg.norm(p - p0) < 1e-4
+    assert np.linalg.norm(ik.q - model.q_neutral) < 0.05 * np.linalg.norm(q_start - model.q_neutral)
+
+
+def test_joint_limit_avoidance_pushes_out_of_the_margin_band():
+    model = ArmModel()
+    pr = IKParams()
+    ik = DlsIK(model, pr)
+    q_start = model.q_neutral.copy()
+    q_start[2] = model.q_upper[2] - 0.02  # joint 3 (redundant shoulder roll) deep in its band
+    p, R = model.fk(q_start)
+    ik.reset(q_start)
+    for _ in range(500):
+        ik.iterate(p, R)
+    assert ik.q[2] < model.q_upper[2] - pr.limit_margin + 0.02
+    p_ik, _ = model.fk(ik.q)
+    assert np.linalg.norm(p_ik - p) < 1e-3  # without giving up the task

@@ -1,0 +1,22 @@
+"""One populated example of every wire message (shared by the schema tests)."""
+
+import numpy as np
+
+from schemas import Event, FeedbackWrench, Stamp, Status, Telemetry, TwistCommand
+
+STAMP = Stamp(seq=42, t_send_ns=-5_000_000_000, echo_seq=7, echo_t_send_ns=123, echo_t_recv_ns=456,
+              echo_hold_ns=789)
+
+EXAMPLES = [
+    TwistCommand(engaged=True, mode="position_yaw", xi_world=np.array([0.1, -0.2, 0.3, 0.0, 0.0, 0.5]),
+                 stamp=STAMP),
+    FeedbackWrench(w_world=[1, 2, 3, 0.1, 0.2, 0.3], w_interaction_world=[1, 2, 3, 0, 0, 0],
+                   w_saturation_world=[0, 0, 0, 0.1, 0.2, 0.3], interaction_active=True,
+                   saturation_active=True, feasible=False, stamp=STAMP),
+    Telemetry(p_world=[1, 2, -3], q_world_body=[0.0, 0.0, 0.0, 1.0], rotor_thrust=[5.0] * 6,
+              rotor_tilt=[0.1] * 6, thrust_margin=2.5, solver_status="solved", solver_iterations=7,
+              solver_time_s=1e-4, cycle_p50_s=1e-3, cycle_p99_s=2e-3, cycle_max_s=3e-3, overruns=2,
+              stamp=STAMP),
+    Status(role="aerial", state="ENGAGED", software_version="0.1.0", config_hash="abcd", stamp=STAMP),
+    Event(severity="warning", code="link.lost", text="no command for 100 ms \u2014 HOLD", stamp=STAMP),
+]
