@@ -71,121 +71,149 @@ def echo(kind: str, endpoint: str) -> None:
         stop.wait()
 
 
-# --- client side ----------------------------------------------------------------------------------
-def _ours(endpoint: str, n: int) -> tuple[np.ndarray, dict]:
-    with Transport(ZenohConfig(connect=(endpoint,)), KEYS.vehicle_id, "bench-client") as t:
-        got = threading.Event()
-        box = Inbox(FeedbackWrench)
-        t.subscribe(KEYS.wrench, lambda s: (box.on_sample(s), got.set()))
-        tracker = LatencyTracker(window=max(8, n))
-        pub = t.publisher(KEYS.twist, QOS_CONTROL, tracker)
-        msg = TwistCommand(engaged=True, xi_world=[0.1] * 6)
+# --- client side: each variant is (setup -> once() -> close) ------------------------------------
+class _Ours:
+    def __init__(self, endpoint: str, n: int) -> None:
+        self.t = Transport(ZenohConfig(connect=(endpoint,)), KEYS.vehicle_id, "bench-client")
+        self.got = threading.Event()
+        self.box = Inbox(FeedbackWrench)
+        self.t.subscribe(KEYS.wrench, self._on)
+        self.tracker = LatencyTracker(window=max(8, n))
+        self.pub = self.t.publisher(KEYS.twist, QOS_CONTROL, self.tracker)
+        self.msg = TwistCommand(engaged=True, xi_world=[0.1] * 6)
 
-        def once() -> bool:
-            got.clear()
-            pub.publish(msg)
-            if not got.wait(0.5):
-                return False
-            item = box.take()
-            if item is not None:
-                tracker.on_incoming(item.msg.stamp, item.t_recv_ns)
-            return True
+    def _on(self, sample: object) -> None:
+        self.box.on_sample(sample)
+        self.got.set()
 
-        rtt = _loop(once, n)
-        rep = tracker.report()
-        return rtt, {"tracker_rtt_p50_us": rep.rtt_p50 * 1e6, "tracker_rtt_p99_us": rep.rtt_p99 * 1e6}
+    def once(self) -> bool:
+        self.got.clear()
+        self.pub.publish(self.msg)
+        if not self.got.wait(0.5):
+            return False
+        item = self.box.take()
+        if item is not None:
+            self.tracker.on_incoming(item.msg.stamp, item.t_recv_ns)
+        return True
 
+    def extra(self) -> dict:
+        rep = self.tracker.report()
+        return {"tracker_rtt_p50_us": rep.rtt_p50 * 1e6, "tracker_rtt_p99_us": rep.rtt_p99 * 1e6}
 
-def _bare(endpoint: str, n: int) -> tuple[np.ndarray, dict]:
-    session = zenoh.open(zenoh_config(ZenohConfig(connect=(endpoint,))))
-    try:
-        got = threading.Event()
-        sub = session.declare_subscriber(KEYS.wrench, lambda s: (s.payload.to_bytes(), got.set()))
-        pub = _bare_put(session, KEYS.twist)
-        payload = b"x" * PAYLOAD
-
-        def once() -> bool:
-            got.clear()
-            pub.put(payload)
-            return got.wait(0.5)
-
-        rtt = _loop(once, n)
-        sub.undeclare()
-        return rtt, {}
-    finally:
-        session.close()
+    def close(self) -> None:
+        self.t.close()
 
 
-def _udp(port: int, n: int) -> tuple[np.ndarray, dict]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.settimeout(0.5)
-        payload = b"x" * PAYLOAD
+class _Bare:
+    def __init__(self, endpoint: str, n: int) -> None:
+        self.session = zenoh.open(zenoh_config(ZenohConfig(connect=(endpoint,))))
+        self.got = threading.Event()
+        self.sub = self.session.declare_subscriber(KEYS.wrench, self._on)
+        self.pub = _bare_put(self.session, KEYS.twist)
+        self.payload = b"x" * PAYLOAD
 
-        def once() -> bool:
-            s.sendto(payload, ("127.0.0.1", port))
-            try:
-                s.recvfrom(2048)
-            except TimeoutError:
-                return False
-            return True
+    def _on(self, sample: zenoh.Sample) -> None:
+        sample.payload.to_bytes()
+        self.got.set()
 
-        return _loop(once, n), {}
+    def once(self) -> bool:
+        self.got.clear()
+        self.pub.put(self.payload)
+        return self.got.wait(0.5)
+
+    def extra(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        self.session.close()
 
 
-def _loop(once, n: int) -> np.ndarray:
-    deadline = time.monotonic() + 10.0
-    while not once():  # warm-up: wait until the route exists
+class _Udp:
+    def __init__(self, port: str, n: int) -> None:
+        self.addr = ("127.0.0.1", int(port))
+        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.s.settimeout(0.5)
+        self.payload = b"x" * PAYLOAD
+
+    def once(self) -> bool:
+        self.s.sendto(self.payload, self.addr)
+        try:
+            self.s.recvfrom(2048)
+        except TimeoutError:
+            return False
+        return True
+
+    def extra(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        self.s.close()
+
+
+VARIANTS = {"udp": _Udp, "zenoh": _Bare, "ours": _Ours}
+
+
+def _warm(client, deadline_s: float = 10.0) -> None:
+    deadline = time.monotonic() + deadline_s
+    while not client.once():  # wait until the route exists
         if time.monotonic() > deadline:
             raise TimeoutError("echo side never answered")
     for _ in range(50):
-        once()
-    out = []
-    for _ in range(n):
-        t0 = time.perf_counter_ns()
-        if once():
-            out.append(time.perf_counter_ns() - t0)
-    return np.array(out, dtype=float) / 1e3  # us
+        client.once()
 
 
-def _with_echo(kind: str, fn, n: int) -> dict:
-    endpoint = str(_free_port(socket.SOCK_DGRAM)) if kind == "udp" else f"tcp/127.0.0.1:{_free_port()}"
-    child = subprocess.Popen([sys.executable, __file__, "--echo", kind, endpoint], stdout=subprocess.PIPE,
-                             text=True)
-    try:
-        if child.stdout.readline().strip() != "ready":
-            raise RuntimeError(f"echo {kind} failed to start")
-        rtt, extra = fn(int(endpoint) if kind == "udp" else endpoint, n)
-    finally:
-        child.terminate()
-        try:
-            child.wait(10)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
-    return {"n": len(rtt), "lost": n - len(rtt), "rtt_p50_us": float(np.median(rtt)),
-            "rtt_p99_us": float(np.percentile(rtt, 99)), "rtt_max_us": float(rtt.max()), **extra}
-
-
-def run(*, n: int) -> dict:
+def run(*, n: int, block: int = 25) -> dict:
+    """All variants run at once and are measured in interleaved blocks, so load changes hit all alike."""
     msg = TwistCommand(engaged=True, xi_world=[0.1] * 6)
-    data = encode(msg)
     t0 = time.perf_counter_ns()
     for _ in range(20_000):
         decode(encode(msg))
     codec_us = (time.perf_counter_ns() - t0) / 20_000 / 1e3
-    rows = {
-        "udp": _with_echo("udp", _udp, n),
-        "zenoh": _with_echo("zenoh", _bare, n),
-        "ours": _with_echo("ours", _ours, n),
-    }
+    children, clients = [], {}
+    try:
+        for kind, cls in VARIANTS.items():
+            ep = str(_free_port(socket.SOCK_DGRAM)) if kind == "udp" else f"tcp/127.0.0.1:{_free_port()}"
+            child = subprocess.Popen([sys.executable, __file__, "--echo", kind, ep], stdout=subprocess.PIPE,
+                                     text=True)
+            children.append(child)
+            if child.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"echo {kind} failed to start")
+            clients[kind] = cls(ep, n)
+            _warm(clients[kind])
+        samples: dict[str, list[int]] = {k: [] for k in clients}
+        lost = dict.fromkeys(clients, 0)
+        for _ in range(max(1, n // block)):
+            for kind, client in clients.items():
+                for _ in range(block):
+                    t = time.perf_counter_ns()
+                    if client.once():
+                        samples[kind].append(time.perf_counter_ns() - t)
+                    else:
+                        lost[kind] += 1
+        rows = {}
+        for kind, client in clients.items():
+            rtt = np.array(samples[kind], dtype=float) / 1e3
+            rows[kind] = {"n": len(rtt), "lost": lost[kind], "rtt_p50_us": float(np.median(rtt)),
+                          "rtt_p99_us": float(np.percentile(rtt, 99)), "rtt_max_us": float(rtt.max()),
+                          **client.extra()}
+    finally:
+        for client in clients.values():
+            client.close()
+        for child in children:
+            child.terminate()
+            try:
+                child.wait(10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
     ratio = rows["ours"]["rtt_p50_us"] / rows["zenoh"]["rtt_p50_us"]
-    return {"payload_bytes": len(data), "count": n, "codec_twist_roundtrip_us": codec_us, "rows": rows,
+    return {"payload_bytes": PAYLOAD, "count": n, "codec_twist_roundtrip_us": codec_us, "rows": rows,
             "ours_over_zenoh_p50": ratio, "target_ratio": 1.2, "ok": ratio <= 1.2}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="500 round trips per variant")
+    ap.add_argument("--quick", action="store_true", help="600 round trips per variant")
     ap.add_argument("--count", type=int, default=3000, help="round trips per variant")
     ap.add_argument("--out", help="write results as JSON here")
     ap.add_argument("--echo", nargs=2, metavar=("KIND", "ENDPOINT"), help=argparse.SUPPRESS)
@@ -193,9 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.echo:
         echo(*args.echo)
         return 0
-    res = run(n=500 if args.quick else args.count)
+    res = run(n=600 if args.quick else args.count)
     floor = res["rows"]["udp"]["rtt_p50_us"]
-    print(f"payload {res['payload_bytes']} B, {res['count']} round trips each, loopback, echo in a child process")
+    print(f"payload {res['payload_bytes']} B, {res['count']} round trips each (interleaved), loopback, "
+          "echo in a child process")
     print(f"codec TwistCommand encode+decode: {res['codec_twist_roundtrip_us']:.2f} us")
     print(f"{'variant':8} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'lost':>5} {'x udp':>6} {'x zenoh':>8}")
     for name, r in res["rows"].items():

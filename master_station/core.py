@@ -109,6 +109,7 @@ class MasterCore:
         self._q_des_prev = np.zeros(n)
         self._dq_des = np.zeros(n)
         self._started = False
+        self._t_prev = -math.inf
         self.out = MasterOutput(
             tau=self.joint.tau,
             xi_c=self.command.xi_c,
@@ -178,7 +179,12 @@ class MasterCore:
         if out.state == FAULT or not self._started:
             self._restart(js.q)
         self.dyn.update(js.q, js.dq)
-        w_ext = self.observer.update(js.dq, js.tau)
+        # observer period: the device time between samples when plausible, else the nominal dt
+        # (a driver that leaves t at 0 or repeats a stamp must not disable the observer)
+        dt_meas = js.t - self._t_prev
+        self._t_prev = js.t
+        dt_obs = dt_meas if 0.0 < dt_meas < 10.0 * self.dt else self.dt
+        w_ext = self.observer.update(js.dq, js.tau, dt_obs)
         w_fb = self.feedback.update(feedback_world, feedback_age)
         out.feedback_scale = self.feedback.scale
         self._request(engage)
@@ -206,6 +212,7 @@ class MasterCore:
 
     def _restart(self, q: np.ndarray) -> None:
         """Re-anchor everything at the measured configuration and start homing."""
+        self._t_prev = -math.inf
         p, R = self.kin.fk(q)
         self.admittance.reset(p, R)
         self.ik.reset(q)

@@ -56,7 +56,9 @@ class MomentumObserver:
     def __init__(self, model: ArmModel, params: ObserverParams, dt: float) -> None:
         n = model.nv
         self.model, self.params, self.dt = model, params, float(dt)
-        self.a = np.exp(-np.asarray(params.k_e, dtype=float) * self.dt)  # exp(-K_E dt)
+        self._k_e = np.asarray(params.k_e, dtype=float)
+        self.a = np.exp(-self._k_e * self.dt)  # exp(-K_E dt)
+        self._dt_a = self.dt  # the dt that self.a was computed for
         self.b = np.asarray(params.friction_viscous, dtype=float)
         self.fc = np.asarray(params.friction_coulomb, dtype=float)
         self.r = np.zeros(n)  # residual r ~ tau_ext (eq. 8) [N m]
@@ -73,9 +75,18 @@ class MomentumObserver:
         self.w_ext[:] = 0.0
         self._started = False
 
-    def update(self, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """One period with the applied (clipped) joint torque tau; returns w_ext_hat (a live buffer)."""
+    def update(self, dq: np.ndarray, tau: np.ndarray, dt: float | None = None) -> np.ndarray:
+        """One sample with the applied (clipped) joint torque tau; returns w_ext_hat (a live buffer).
+
+        ``dt``: measured time since the previous sample (default: the nominal period); with a
+        jittery real loop the momentum difference must be divided by the time that really passed.
+        """
         m = self.model
+        if dt is None:
+            dt = self.dt
+        elif abs(dt - self._dt_a) > 1e-9:
+            self.a = np.exp(-self._k_e * dt)
+            self._dt_a = dt
         np.dot(m.M, dq, out=self._p)  # p = M(q) dq
         if not self._started:
             self._p_prev[:] = self._p
@@ -83,7 +94,7 @@ class MomentumObserver:
             return self.w_ext
         y = self._y
         np.subtract(self._p, self._p_prev, out=y)
-        y /= self.dt
+        y /= dt
         y -= tau
         y -= m.C.T @ dq  # C^T dq (eq. 8)
         y += m.g

@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 import msgpack
 
 from schemas.fields import I64_MAX, I64_MIN, FieldError
-from schemas.messages import MESSAGE_TYPES, SCHEMA_MAJOR, SCHEMA_MINOR, Stamp, _check_extra
+from schemas.messages import MESSAGE_TYPES, SCHEMA_MAJOR, SCHEMA_MINOR, Stamp, Telemetry, _check_extra
 
 DEFAULT_MAX_BYTES = 16384  # no message type is anywhere near this; per-type limits are tighter
 T = TypeVar("T")
@@ -60,7 +60,7 @@ def encode(message: Any, stamp: Stamp | None = None) -> bytes:
 
 
 def _unpack(data: Any, limit: int) -> Any:
-    if not isinstance(data, bytes | bytearray | memoryview):
+    if type(data) is not bytes and not isinstance(data, bytes | bytearray | memoryview):
         raise DecodeError(f"expected bytes, got {type(data).__name__}")
     if len(data) > limit:
         raise DecodeError(f"payload of {len(data)} bytes exceeds the limit of {limit}")
@@ -74,12 +74,11 @@ def _unpack(data: Any, limit: int) -> Any:
         raise DecodeError(f"malformed msgpack ({type(exc).__name__}: {exc})") from None
 
 
-def _build(cls: type[T], names: tuple[str, ...], values: list[Any], stamp: Stamp | None) -> T:
+def _build(cls: type[T], names: tuple[str, ...], values: list[Any], stamp: Stamp) -> T:
     obj = object.__new__(cls)
-    for i, n in enumerate(names):
-        _setattr(obj, n, values[i])
-    if stamp is not None:
-        _setattr(obj, "stamp", stamp)
+    for n, v in zip(names, values):  # noqa: B905 - same length by construction
+        _setattr(obj, n, v)
+    _setattr(obj, "stamp", stamp)
     return obj
 
 
@@ -141,7 +140,7 @@ def _decode(data: Any, max_bytes: int | None, expect: type | None) -> Any:
     st = env["stamp"]
     if type(st) is not list or len(st) != len(_STAMP_SPEC):
         raise DecodeError(f"stamp must be an array of {len(_STAMP_SPEC)} integers")
-    stamp = _build(Stamp, _NAMES_STAMP, _stamp_fields(st), None)
+    stamp = Stamp.trusted(*_stamp_fields(st))
     body = env["body"]
     if type(body) is not dict:
         raise DecodeError("body must be a map")
@@ -151,8 +150,9 @@ def _decode(data: Any, max_bytes: int | None, expect: type | None) -> Any:
         if unknown:
             raise DecodeError(f"{cls.__name__}: unknown field {unknown[0][:40]!r}")
     msg = _build(cls, _NAMES[cls], _fields(cls.__name__, spec, body), stamp)
-    try:
-        _check_extra(msg)
-    except FieldError as exc:
-        raise DecodeError(str(exc)) from None
+    if cls is Telemetry:  # the only cross-field invariant
+        try:
+            _check_extra(msg)
+        except FieldError as exc:
+            raise DecodeError(str(exc)) from None
     return msg

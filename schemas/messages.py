@@ -47,16 +47,22 @@ class _Validated:
     MAX_BYTES: ClassVar[int] = 4096
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            kind = f.metadata.get("kind")
-            if kind is None:
-                continue
+        cls = type(self)
+        kinds = _KINDS.get(cls)
+        if kinds is None:
+            kinds = _KINDS[cls] = tuple(
+                (f.name, f.metadata["kind"]) for f in dataclasses.fields(cls) if "kind" in f.metadata
+            )
+        for name, kind in kinds:
             try:
-                value = kind.coerce(getattr(self, f.name))
+                value = kind.coerce(getattr(self, name))
             except FieldError as exc:
-                raise FieldError(f"{type(self).__name__}.{f.name}: {exc}") from None
-            object.__setattr__(self, f.name, value)
+                raise FieldError(f"{cls.__name__}.{name}: {exc}") from None
+            object.__setattr__(self, name, value)
         _check_extra(self)
+
+
+_KINDS: dict[type, tuple[tuple[str, Kind], ...]] = {}
 
 
 def _check_extra(msg: Any) -> None:
@@ -79,6 +85,20 @@ class Stamp(_Validated):
     echo_t_send_ns: int = wire(Int(I64_MIN, I64_MAX), "peer's send time of that message, peer clock [ns]", 0)
     echo_t_recv_ns: int = wire(Int(I64_MIN, I64_MAX), "our receive time of that message, our clock [ns]", 0)
     echo_hold_ns: int = wire(Int(0, I64_MAX), "our time between receiving it and this send [ns]", 0)
+
+    @classmethod
+    def trusted(cls, seq: int, t_send_ns: int, echo_seq: int = -1, echo_t_send_ns: int = 0,
+                echo_t_recv_ns: int = 0, echo_hold_ns: int = 0) -> Stamp:
+        """Construct without validation, for callers whose values are known-good ints (hot path)."""
+        obj = object.__new__(cls)
+        _set = object.__setattr__
+        _set(obj, "seq", seq)
+        _set(obj, "t_send_ns", t_send_ns)
+        _set(obj, "echo_seq", echo_seq)
+        _set(obj, "echo_t_send_ns", echo_t_send_ns)
+        _set(obj, "echo_t_recv_ns", echo_t_recv_ns)
+        _set(obj, "echo_hold_ns", echo_hold_ns)
+        return obj
 
     def to_wire(self) -> list[int]:
         return [self.seq, self.t_send_ns, self.echo_seq, self.echo_t_send_ns, self.echo_t_recv_ns,

@@ -33,6 +33,14 @@ class SurfaceSet:
         self.n_planes = len(planes)
         self.surface_force = np.zeros((len(self.names), 3))  # force ON the vehicle per surface [N], W
 
+    def near(self, p: np.ndarray, radius: float) -> bool:
+        """Broad phase: could anything within ``radius`` of p touch a surface?"""
+        if self.n_planes and bool((self.n @ p - self.offset < radius).any()):
+            return True
+        if len(self.box_c):
+            return bool((np.abs(p - self.box_c) < self.box_h + radius).all(axis=1).any())
+        return False
+
     def forces(self, P: np.ndarray, V: np.ndarray, radii: np.ndarray, F: np.ndarray) -> bool:
         """Contact forces on points P (N,3) moving at V (N,3) into F (N,3), world frame. Any contact?"""
         F[:] = 0.0

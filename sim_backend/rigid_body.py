@@ -53,15 +53,19 @@ class RigidBody:
 
     @property
     def R_world_body(self) -> np.ndarray:
+        """Attitude (a cached buffer, refreshed on every state change: copy it to keep it)."""
         if not self._R_valid:
-            x, y, z, w = self.q[3:]
-            self._R[:] = (
-                (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
-                (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
-                (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
-            )
-            self._R_valid = True
+            self._update_R()
         return self._R
+
+    def _update_R(self) -> None:
+        x, y, z, w = self.q[3:]
+        self._R[:] = (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+            (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+            (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
+        )
+        self._R_valid = True
 
     def v_world(self) -> np.ndarray:
         return self.R_world_body @ self.v[:3]
@@ -90,7 +94,7 @@ class RigidBody:
         self.a[:] = pin.aba(self.model, self.data, self.q, self.v, self._tau)
         self.v += self.a * dt
         self.q[:] = pin.integrate(self.model, self.q, self.v * dt)
-        self._R_valid = False
+        self._update_R()
 
     def energy(self) -> float:
         """Kinetic energy (no potential) [J]."""

@@ -23,7 +23,7 @@ class ClipStats:
 
     commands: int = 0  # write_setpoint calls
     thrust_clipped: int = 0  # commands with at least one thrust outside [T_min, T_max]
-    nonfinite: int = 0  # commands with at least one NaN/inf element
+    nonfinite: int = 0  # commands with at least one NaN/inf element (or malformed: all rejected)
     last_thrust_clipped: bool = False  # the latest command had a thrust clipped
     last_nonfinite: bool = False  # the latest command had a non-finite element
     last_clipped_mask: tuple[bool, ...] = ()  # which rotors were clipped in the latest command
@@ -59,8 +59,12 @@ class ActuatorBank:
         """Accept setpoints: non-finite elements rejected, thrust clipped, both reported in ``stats``."""
         s = self.stats
         s.commands += 1
-        thrust = np.asarray(thrust, dtype=float).reshape(self.n)
-        tilt = np.asarray(tilt, dtype=float).reshape(self.n)
+        try:
+            thrust = np.asarray(thrust, dtype=float).reshape(self.n)
+            tilt = np.asarray(tilt, dtype=float).reshape(self.n)
+        except (TypeError, ValueError):  # wrong shape / not numbers: reject the whole command
+            thrust = np.full(self.n, np.nan)
+            tilt = np.full(self.n, np.nan)
         fin_T = np.isfinite(thrust)
         fin_a = np.isfinite(tilt)
         s.last_nonfinite = not (fin_T.all() and fin_a.all())

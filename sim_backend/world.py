@@ -60,6 +60,9 @@ class World:
         self.r_body = np.array(pts)
         self.radii = np.array(radii)
         n = len(pts)
+        extent = float(np.max(np.linalg.norm(self.r_body, axis=1) + self.radii))
+        self._bound = extent + 0.05  # broad-phase radius about the B1 origin [m]
+        self._handle_bound = float(np.linalg.norm(self.r_body[0])) + 2.0 * config.hook.capture_radius + 0.05
         self._P = np.zeros((n, 3))
         self._V = np.zeros((n, 3))
         self._F = np.zeros((n, 3))
@@ -73,6 +76,7 @@ class World:
         self.gusts = Gusts(config.gusts) if config.gusts else None
         self.hooked: Cart | Plug | Box | None = None
         self._rearmed = True
+        self._hook_offset = np.zeros(3)  # tip - handle at capture: the hook spring's rest offset
         self.payload_version = 0
         self.wrench_body = np.zeros(6)
         self._state = WorldState(surface_forces={name: np.zeros(3) for name in self.surfaces.names})
@@ -82,18 +86,33 @@ class World:
                omega: np.ndarray) -> np.ndarray:
         """External body wrench [f; tau] (B1, about the origin) at time t for the true state."""
         P, V, F = self._P, self._V, self._F
-        np.matmul(self.r_body, R.T, out=P)
-        P += p
-        _hat(omega, self._W)
-        np.matmul(self.r_body, self._W.T, out=self._Fb)  # rows omega x r_i (B1)
-        np.matmul(self._Fb, R.T, out=V)
-        V += v
         st = self._state
         st.t = t
-        st.in_contact = self.surfaces.forces(P, V, self.radii, F)
-        st.tool_contact_force_world[:] = F[0]
-        self._hook_step(P[0], V[0], p, R, dt)
-        F[0] += st.hook_force_world
+        near = self.surfaces.near(p, self._bound)
+        if near or self._hook_near(p):
+            np.matmul(self.r_body, R.T, out=P)
+            P += p
+            _hat(omega, self._W)
+            np.matmul(self.r_body, self._W.T, out=self._Fb)  # rows omega x r_i (B1)
+            np.matmul(self._Fb, R.T, out=V)
+            V += v
+            st.in_contact = near and self.surfaces.forces(P, V, self.radii, F)
+            if not near:
+                F[:] = 0.0
+                self.surfaces.surface_force[:] = 0.0
+            st.tool_contact_force_world[:] = F[0]
+            self._hook_step(P[0], V[0], p, R, dt)
+            F[0] += st.hook_force_world
+        else:
+            st.in_contact = False
+            if st.tool_contact_force_world.any() or st.hook_force_world.any():
+                F[:] = 0.0
+                self.surfaces.surface_force[:] = 0.0
+                st.tool_contact_force_world[:] = 0.0
+                st.hook_force_world[:] = 0.0
+            if self.cart is not None:
+                self.cart.free_step(dt)
+            self._rearmed = True
         w = self.wrench_body
         if st.in_contact or self.hooked is not None:
             np.matmul(F, R, out=self._Fb)  # rows R^T f_i
@@ -132,6 +151,7 @@ class World:
             for d, obj in dists:
                 if d <= hook.capture_radius:
                     self.hooked = obj
+                    self._hook_offset[:] = tip - obj.handle_world()  # engage without a snap
                     if obj is self.box:
                         obj.attach(p, R)
                         self.payload_version += 1
@@ -140,13 +160,24 @@ class World:
         if self.hooked is self.box:
             st.hook_force_world[:] = 0.0  # rigid payload: its effect is in the body inertia
             return
-        f = self.hooked.hooked_force(tip, v_tip, dt)
+        f = self.hooked.hooked_force(tip - self._hook_offset, v_tip, dt)
         if float(np.linalg.norm(f)) > hook.max_force:
             self.unhook()
             f = np.zeros(3)
         st.hook_force_world[:] = f
-        if self.hooked is self.plug and self.plug.detached and np.isnan(self.plug.t_detach):
-            self.plug.t_detach = st.t
+        plug = self.plug
+        if plug is not None and self.hooked is plug and plug.detached and np.isnan(plug.t_detach):
+            plug.t_detach = st.t
+
+    def _hook_near(self, p: np.ndarray) -> bool:
+        """Broad phase for the hook: something hooked, or a handle within reach of the tip."""
+        if self.hooked is not None:
+            return True
+        for obj in self._hookables():
+            d = obj.handle_world() - p
+            if d @ d < self._handle_bound**2:
+                return True
+        return False
 
     def _hookables(self) -> list:
         objs = [self.cart, self.plug]

@@ -139,6 +139,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # --- end demo ---------------------------------------------------------------------------------------
 
 
+def _positive(tp: type, zero: bool = False) -> Any:
+    def parse(text: str) -> Any:
+        value = tp(text)
+        if not (value >= 0 if zero else value > 0) or value != value:
+            raise argparse.ArgumentTypeError(f"must be {'>= 0' if zero else '> 0'}, got {text}")
+        return value
+
+    parse.__name__ = tp.__name__
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="teleop", description="omniteleop bilateral teleoperation runtime")
     ap.add_argument("--version", action="version", version=f"omniteleop {__version__}")
@@ -152,9 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ping", help="command->feedback RTT and one-way delays with the real schemas")
     _add_zenoh_args(p)
     p.add_argument("--serve", action="store_true", help="answer pings (run this on the aerial host)")
-    p.add_argument("--count", type=int, default=1000, help="commands to send")
-    p.add_argument("--rate", type=float, default=200.0, help="send rate [Hz] (0: back to back)")
-    p.add_argument("--timeout", type=float, default=0.5, help="per-ping reply timeout [s]")
+    p.add_argument("--count", type=_positive(int), default=1000, help="commands to send")
+    p.add_argument("--rate", type=_positive(float, zero=True), default=200.0,
+                   help="send rate [Hz] (0: back to back)")
+    p.add_argument("--timeout", type=_positive(float), default=0.5, help="per-ping reply timeout [s]")
     p.add_argument("--wait", type=float, default=10.0, help="wait this long for the server [s]")
     p.add_argument("--duration", type=float, help="server: stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON line instead of a table")

@@ -80,12 +80,12 @@ class LatencyTracker:
     # --- stamping ---------------------------------------------------------------------------------
     def stamp_outgoing(self, seq: int, now_ns: int) -> Stamp:
         """Stamp for a message sent now, echoing the last message received from the peer."""
+        seq, now_ns = int(seq), int(now_ns)
         if self._last_peer_seq < 0:
-            return Stamp(seq=seq, t_send_ns=now_ns)
+            return Stamp.trusted(seq, now_ns)
         hold = max(0, now_ns - self._last_recv_local)
-        return Stamp(seq=seq, t_send_ns=now_ns, echo_seq=self._last_peer_seq,
-                     echo_t_send_ns=self._last_peer_t_send, echo_t_recv_ns=self._last_recv_local,
-                     echo_hold_ns=hold)
+        return Stamp.trusted(seq, now_ns, self._last_peer_seq, self._last_peer_t_send, self._last_recv_local,
+                             hold)
 
     def on_incoming(self, stamp: Stamp, now_ns: int) -> float | None:
         """Record a peer message received at ``now_ns`` (our clock). Returns its RTT sample [s] or None."""

@@ -142,17 +142,21 @@ def load_signals(path: str | Path) -> dict[str, tuple[np.ndarray, dict[str, np.n
 
 
 def _stack(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Numeric fields only (numbers, bools, nested lists of numbers); strings and dicts are skipped."""
     out: dict[str, np.ndarray] = {}
     for key in dict.fromkeys(k for r in rows for k in r):
         vals = [r.get(key) for r in rows]
         sample = next((v for v in vals if v is not None), None)
-        if isinstance(sample, str):
+        if isinstance(sample, str | bytes | dict) or sample is None:
             continue
-        width = np.shape(sample)
-        arr = np.full((len(vals), *width), np.nan)
-        for i, v in enumerate(vals):
-            if v is not None and np.shape(v) == width:
-                arr[i] = v
+        try:
+            width = np.shape(sample)
+            arr = np.full((len(vals), *width), np.nan)
+            for i, v in enumerate(vals):
+                if v is not None and np.shape(v) == width:
+                    arr[i] = v
+        except (TypeError, ValueError):  # mixed or non-numeric content
+            continue
         out[key] = arr
     return out
 
@@ -173,7 +177,8 @@ def info(path: str | Path, out: TextIO | None = None) -> LogScan:
     print(f"duration:  {span:.3f} s", file=out)
     dropped = scan.dropped
     drop_meta = scan.metadata.get("omniteleop.recorder") or scan.metadata.get("omniteleop.drops") or {}
-    print(f"dropped:   {'unknown' if dropped is None else dropped}", file=out)
+    when = "" if scan.complete or dropped is None else " (as of the last flush)"
+    print(f"dropped:   {'unknown' if dropped is None else dropped}{when}", file=out)
     rec_meta = scan.metadata.get("omniteleop.recording", {})
     extra = {k: v for k, v in rec_meta.items() if k not in ("format_version", "started_unix_ns")}
     if extra:

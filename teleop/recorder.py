@@ -38,12 +38,14 @@ File conventions:
 
 from __future__ import annotations
 
+import atexit
 import collections
 import json
 import logging
 import os
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -62,6 +64,7 @@ PERMISSIVE_SCHEMA: dict[str, Any] = {"type": "object"}
 KIND_KEY = "omniteleop.kind"
 FORMAT_VERSION = "1"
 _MSG, _SIG = 0, 1
+_LIVE: weakref.WeakSet[Recorder] = weakref.WeakSet()  # closed at normal interpreter exit
 _BATCH = 64  # samples written between GIL releases of the writer thread (~0.2-0.5 ms of work)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
@@ -163,7 +166,7 @@ class Recorder:
         self._error: str | None = None
         self._encode_error: str | None = None
         self._bad_channels: set[str] = set()
-        self._fh = open(self.path, "wb")  # noqa: SIM115 - owned by the writer thread until close()
+        self._fh = open(self.path, "wb")  # owned by the writer thread until close()
         self._writer = Writer(self._fh, chunk_size=cfg.chunk_size, compression=_COMPRESSION[cfg.compression])
         self._writer.start(profile="", library="omniteleop")
         meta = {
@@ -176,6 +179,7 @@ class Recorder:
         self._fh.flush()
         self._thread = threading.Thread(target=self._run, name=f"recorder:{self.path.name}", daemon=True)
         self._thread.start()
+        _LIVE.add(self)
 
     # ---- hot path (any thread) -------------------------------------------------------------------
     def record_message(self, topic: str, payload: bytes, t_ns: int | None = None) -> bool:
@@ -358,3 +362,10 @@ def _drop_meta(drops: dict[str, int]) -> dict[str, str]:
     meta = {"dropped_total": str(sum(drops.values()))}
     meta.update({f"dropped/{k}": str(v) for k, v in sorted(drops.items())})
     return meta
+
+
+@atexit.register
+def _close_all() -> None:
+    """A normal exit without close() still finalises the files (SIGTERM needs a handler in the station)."""
+    for rec in list(_LIVE):
+        rec.close()

@@ -19,14 +19,15 @@ from typing import Any, Literal
 
 import zenoh
 
-from schemas import encode
+from schemas import Stamp, encode
 from teleop.config import doc
 from teleop.inbox import Inbox, InboxStats, Received
 from teleop.latency import LatencyTracker
 
 __all__ = [
     "QOS_CONTROL", "QOS_CONTROL_RELIABLE", "QOS_EVENTS", "QOS_TELEMETRY", "Inbox", "InboxStats", "Keys",
-    "Presence", "QoS", "Received", "StampedPublisher", "Transport", "ZenohConfig", "zenoh_config",
+    "Presence", "QoS", "Received", "StampedPublisher", "Transport", "TransportError", "ZenohConfig",
+    "zenoh_config",
 ]
 
 
@@ -176,10 +177,8 @@ class StampedPublisher:
         return True
 
 
-def _plain_stamp(seq: int, now_ns: int) -> Any:
-    from schemas import Stamp
-
-    return Stamp(seq=seq, t_send_ns=now_ns)
+def _plain_stamp(seq: int, now_ns: int) -> Stamp:
+    return Stamp.trusted(int(seq), int(now_ns))
 
 
 class Presence:
@@ -226,14 +225,25 @@ def _close_all() -> None:
         t.close()
 
 
+class TransportError(OSError):
+    """The zenoh session could not be opened (endpoint in use, unreachable, bad TLS files, ...)."""
+
+
 class Transport:
     """One Zenoh session for one station: ``with Transport(cfg, vehicle_id, role) as t: ...``."""
 
     def __init__(self, cfg: ZenohConfig, vehicle_id: str = "vehicle0", role: str = "") -> None:
         self.cfg = cfg
         self.keys = Keys(vehicle_id)
+        if role and any(c in role for c in "/*$?#@ "):
+            raise ValueError(f"invalid role {role!r}")
         self.role = role
-        self.session = zenoh.open(zenoh_config(cfg))
+        zc = zenoh_config(cfg)
+        try:
+            self.session = zenoh.open(zc)
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError carries the reason
+            raise TransportError(f"cannot open zenoh session ({cfg.mode}, listen={list(cfg.listen)}, "
+                                 f"connect={list(cfg.connect)}): {exc}") from None
         self._entities: list[Any] = []
         self._closed = False
         _OPEN.add(self)

@@ -55,10 +55,12 @@ class Px4Config:
         metadata=doc("hold()/close(): stop_streaming (PX4 offboard-loss failsafe) | AUTO.LOITER | AUTO.LAND"),
     )
     engage_timeout: float = field(
-        default=5.0, metadata=doc("engage() waits this long for its preconditions, then reports a refusal [s]")
+        default=5.0, metadata=doc("engage() waits this long for its preconditions, then refuses [s]")
     )
     command_retries: int = field(default=4, metadata=doc("mode/arm attempts before giving up"))
-    command_backoff: float = field(default=0.3, metadata=doc("first retry delay, doubled each retry [s]"))
+    command_backoff: float = field(
+        default=0.5, metadata=doc("first retry delay, doubled each retry (>= 1.1 s: 1 Hz HEARTBEAT) [s]")
+    )
     signing_key_file: str = field(
         default="", metadata=doc("MAVLink 2 signing key (32 raw bytes or 64 hex chars); empty: unsigned")
     )

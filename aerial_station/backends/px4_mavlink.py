@@ -292,7 +292,8 @@ class Px4Link:
                 continue
             tr.send()
             tr.attempts += 1
-            tr.next_t = now + self.config.command_backoff * 2 ** (tr.attempts - 1)
+            # PX4's HEARTBEAT comes at 1 Hz: give each attempt at least one period to show up
+            tr.next_t = now + max(self.config.command_backoff * 2 ** (tr.attempts - 1), 1.1)
         if done:
             with self._lock:
                 self._transitions = [t for t in self._transitions if t not in done]

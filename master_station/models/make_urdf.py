@@ -3,6 +3,10 @@
 Run ``python master_station/models/make_urdf.py`` to regenerate; the URDF is committed.
 Kinematics: z-y-z-y-z-y-z revolute chain (shoulder 3, elbow 1, wrist 3); links are aluminium
 tubes with a Dynamixel servo at each joint; total moving mass about 1.5 kg.
+What a URDF cannot carry lives in ``master_station.arm_model.ArmModelParams``: the reflected rotor
+inertia (pinocchio ``model.armature``, which makes the 1 kHz joint loops well conditioned) and the
+neutral posture q_neutral = (0, 0.7, 0, -1.8, 0, 1.1, 0) rad (handle upright, ~0.63 m above the base).
+The ``dynamics`` damping/friction tags below are the nominal friction the observer models.
 """
 
 from pathlib import Path

@@ -65,7 +65,8 @@ def test_blocked_motion_feeds_back_against_command():
 
 
 # at 90 deg pitch the default vehicle needs 10.5 N on rotors 2 and 5 (min-norm allocation) > T_max, so
-# the frame tests use a stronger copy: the saturation filter must not move the desired state here
+# the frame tests use a stronger copy, and small displacements (a teleported 0.1 m jump asks the deadbeat
+# T_c = dt reference for ~30 m/s^2 in one period, which the thrust CBF rate-limits)
 STRONG = dataclasses.replace(V, T_max=20.0)
 
 
@@ -75,7 +76,7 @@ def test_world_feedback_direction_independent_of_attitude(pitch):
     core = AerialCore(STRONG)
     R = rot_y(pitch)
     core.step(Z3, Z3, R, Z3, np.zeros(6))  # anchor
-    out = core.step(np.array([0.1, 0, 0]), Z3, R, Z3, np.zeros(6))
+    out = core.step(np.array([0.03, 0, 0]), Z3, R, Z3, np.zeros(6))  # just beyond e^M = 0.025
     assert not out.diag.saturation_active
     fw = out.filter_feedback.interaction_world
     assert fw[0] > 0 and np.allclose(fw[1:], 0, atol=1e-12)
@@ -88,7 +89,8 @@ def test_world_feedback_identical_at_0_and_90_deg_pitch():
     for pitch in (0.0, np.pi / 2):
         core = AerialCore(STRONG)
         core.step(Z3, Z3, rot_y(pitch), Z3, np.zeros(6))
-        out = core.step(np.array([0.1, 0, 0.05]), Z3, rot_y(pitch), Z3, np.zeros(6))
+        out = core.step(np.array([0.03, 0, 0.028]), Z3, rot_y(pitch), Z3, np.zeros(6))
+        assert not out.diag.saturation_active
         fws.append(out.feedback_world[:3].copy())
     assert np.allclose(fws[0], fws[1], atol=1e-12)
     assert fws[0][0] > 0 and fws[0][2] > 0

@@ -112,3 +112,38 @@ def test_wrench_bounded_near_singularity():
     assert np.all(np.isfinite(w))
     assert np.linalg.norm(w[:3]) <= params.force_max + 1e-9
     assert np.linalg.norm(w[3:]) <= params.torque_max + 1e-9
+
+
+def _jittered_run(use_measured_dt: bool) -> float:
+    rng = np.random.default_rng(4)
+    sim = MasterArmSim(
+        MasterArmSimParams(dq_noise=0.0, encoder_counts=0), hand=OperatorHand.constant_wrench(WRENCH[:3])
+    )
+    model = ArmModel()
+    obs = MomentumObserver(model, ObserverParams(), DT)
+    pd = JointPD(JointControlParams(ext_comp=0.0), model.tau_max)
+    q0, t_prev, errs = np.array(POSTURES[0]), None, []
+    for k in range(1500):
+        js = sim.read_state()
+        model.update(js.q, js.dq)
+        dt = None if (t_prev is None or not use_measured_dt) else js.t - t_prev
+        w = obs.update(js.dq, js.tau, dt)
+        t_prev = js.t
+        s, c = np.sin(4 * np.pi * js.t), np.cos(4 * np.pi * js.t)
+        q_des = q0 + 0.3 * s * np.array([1, 0, 0, 1, 0, 1, 0])  # swing: the momentum keeps changing
+        dq_des = 0.3 * 4 * np.pi * c * np.array([1, 0, 0, 1, 0, 1, 0])
+        sim.write_torque(pd.compute(js.q, js.dq, q_des, dq_des, model.g))
+        sim.step(rng.uniform(0.5e-3, 1.5e-3))
+        if k > 300:
+            errs.append(np.linalg.norm(w[:3] - WRENCH[:3]))
+    return float(np.max(errs))
+
+
+def test_jittered_sampling_uses_the_measured_period():
+    """Sample periods drawn from 0.5-1.5 ms (a loaded real-time loop) while the arm swings under a
+    hand force: with the measured dt the estimate tracks the hand; dividing the momentum difference
+    by the nominal dt instead mis-scales dp/dt by up to 50 % and the estimate is visibly worse."""
+    err_measured = _jittered_run(True)
+    err_nominal = _jittered_run(False)
+    assert err_measured < 0.5
+    assert err_nominal > 2.0 * err_measured

@@ -32,7 +32,8 @@ class Proc:
     def __init__(self, args: list[str], log: Path):
         self.log = log
         self._fh = open(log, "w")  # noqa: SIM115
-        self.p = subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=self._fh, stderr=subprocess.STDOUT)
+        self.p = subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=self._fh,
+                                  stderr=subprocess.STDOUT)
 
     def text(self) -> str:
         return self.log.read_text()
@@ -74,8 +75,10 @@ class Monitor:
     """An independent pymavlink GCS (sys 255) watching the emulator: heartbeats, acks, params."""
 
     def __init__(self, port: int):
-        self.c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
-        self.c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        self.c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                            source_component=190)
+        self.c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                  0, 0, 0)
 
     def wait(self, kind: str, cond=lambda m: True, timeout: float = 5.0):
         end = time.monotonic() + timeout

@@ -24,7 +24,7 @@ def random_R():
 
 def test_vector_conversions_are_the_fixed_flip_and_involutions():
     v = np.array([1.0, 2.0, 3.0])
-    assert np.allclose(mp.world_to_ned(v), [1.0, -2.0, -3.0])  # forward stays north, left -> -east, up -> -down
+    assert np.allclose(mp.world_to_ned(v), [1.0, -2.0, -3.0])  # left -> -east, up -> -down
     assert np.allclose(mp.flu_to_frd(v), [1.0, -2.0, -3.0])
     for _ in range(20):
         x = RNG.normal(size=3)
@@ -64,7 +64,8 @@ def test_odometry_round_trip_pose_and_twist(R):
     f = mp.odometry_fields(p, v, R, w)
     assert f["frame_id"] == mp.MAV_FRAME_LOCAL_NED and f["child_frame_id"] == mp.MAV_FRAME_BODY_FRD
     od = mp.odometry_from_fields(123, f["child_frame_id"], (f["x"], f["y"], f["z"]), f["q"],
-                                 (f["vx"], f["vy"], f["vz"]), (f["rollspeed"], f["pitchspeed"], f["yawspeed"]))
+                                 (f["vx"], f["vy"], f["vz"]),
+                                 (f["rollspeed"], f["pitchspeed"], f["yawspeed"]))
     assert np.allclose(od.p_world, p) and np.allclose(od.v_world, v)
     assert np.allclose(od.R_world_body, R) and np.allclose(od.omega_body, w)
     # the same velocity given in LOCAL_NED (not body) also comes back right

@@ -75,3 +75,12 @@ def test_tilt_servo_is_rate_limited_on_large_steps():
     sim.advance_to(0.1)
     # a 1.5 rad step takes at least 0.25 s at 6 rad/s
     assert sim.actuators.tilt == pytest.approx(np.full(6, 0.6), rel=1e-9)
+
+
+def test_malformed_command_is_rejected_not_raised():
+    sim = VehicleSim()
+    sp = sim.actuators.thrust_sp.copy()
+    sim.write_command(ActuatorCommand(thrust=np.ones(5), tilt=np.zeros(6)))
+    sim.write_command(ActuatorCommand(thrust=None, tilt="x"))  # type: ignore[arg-type]
+    assert sim.clip_stats.nonfinite == 2
+    assert np.array_equal(sim.actuators.thrust_sp, sp)

@@ -147,6 +147,18 @@ def test_load_signals_fills_missing_fields_with_nan(tmp_path):
     assert np.isnan(f["b"][0]).all() and (f["b"][1] == 1.0).all()
 
 
+def test_non_numeric_fields_are_skipped_and_matrices_kept(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    with Recorder(path) as rec:
+        for i in range(3):
+            sample = {"state": "HOLD", "nested": {"a": 1.0}, "R": np.eye(3), "ok": True, "rtt": None, "k": i}
+            rec.record_signals("sim/truth", sample, i)
+    _, f = load_signals(path)["sim/truth"]
+    assert set(f) == {"R", "ok", "k"}
+    assert f["R"].shape == (3, 3, 3) and f["ok"].tolist() == [1.0, 1.0, 1.0]
+    assert [p.name for p in plot(path, tmp_path / "p")] == ["sim_truth_other.png"]
+
+
 def test_register_adds_the_log_subcommand(complete_log, tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="teleop")
     register(parser.add_subparsers(dest="command"))

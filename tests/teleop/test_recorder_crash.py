@@ -73,3 +73,15 @@ def test_sigkill_leaves_a_readable_truncated_file(tmp_path):
     out = io.StringIO()
     info(path, out=out)
     assert f"truncated, {scan.message_count} messages recovered" in out.getvalue()
+
+
+def test_normal_exit_without_close_still_finalises_the_file(tmp_path):
+    path = tmp_path / "exit.mcap"
+    code = (
+        "import sys; from teleop.recorder import Recorder\n"
+        "rec = Recorder(sys.argv[1])\n"
+        "for i in range(100): rec.record_message('a/topic', b'\\x80', i)\n"
+    )
+    subprocess.run([sys.executable, "-c", code, str(path)], check=True, timeout=60)
+    scan = scan_log(path)
+    assert scan.complete and scan.message_count == 100

@@ -87,3 +87,14 @@ def test_loopback_exchange_presence_and_clean_close():
     assert a.session.is_closed() and b.session.is_closed()
     assert not pub.publish(TwistCommand())  # closed session: counted, not raised
     assert pub.send_errors == 1
+
+
+def test_endpoint_in_use_and_bad_role_are_clear_errors():
+    from teleop.transport import TransportError
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Transport(ZenohConfig(listen=(ep,)), "t2"):
+        with pytest.raises(TransportError, match="Address already in use"):
+            Transport(ZenohConfig(listen=(ep,)), "t2")
+    with pytest.raises(ValueError, match="role"):
+        Transport(ZenohConfig(), "t2", "bad/role")

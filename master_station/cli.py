@@ -1,0 +1,101 @@
+"""``teleop-master``: the master station process (device loop 1 kHz, commands at 200 Hz)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from teleop import config as cfg
+from teleop import station_runner as sr
+from teleop.config import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="teleop-master", description=__doc__)
+    sr.add_common_args(ap)
+    ap.add_argument("--device", default="sim", help="master device: sim | <hardware driver> (entry points)")
+    ap.add_argument("--operator", default="interactive",
+                    help="operator: 'interactive' (stdin keys) or a profile name/TOML (scripted input + hand)")
+    return ap
+
+
+def load_profile(name: str) -> dict:
+    if name == "interactive":
+        return {}
+    p = Path(name)
+    if not (p.suffix == ".toml" and p.exists()):
+        p = sr.plugin("omniteleop.profiles", "sim")(name)
+    return cfg.load_toml(p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    overrides = list(args.overrides)
+    if args.vehicle_id:
+        overrides.append(f'station.vehicle_id="{args.vehicle_id}"')
+    try:
+        from master_station.config import load_master_config
+
+        conf = load_master_config(args.config, tuple(overrides))
+        make_device = sr.plugin("omniteleop.devices", args.device)
+        profile = load_profile(args.operator)
+        zconf = sr.zenoh_config(args)
+    except (ConfigError, ValueError) as exc:
+        return sr.fail(f"teleop-master: config error: {exc}")
+    return run(conf=conf, make_device=make_device, device_name=args.device, profile=profile,
+               interactive=args.operator == "interactive", zconf=zconf, record=args.record,
+               duration_s=args.duration)
+
+
+def run(*, conf, make_device, device_name: str, profile: dict, interactive: bool, zconf,
+        record: str | None, duration_s: float | None) -> int:
+    from master_station.core import MasterCore
+    from master_station.operator_input import InteractiveInput, ScriptedInput
+    from master_station.station import MasterStation
+    from teleop.clock import WallClock
+    from teleop.link import ZenohLink
+    from teleop.transport import Transport
+
+    stop = sr.StopFlag()
+    stop.install()
+    chash = cfg.config_hash(conf)
+    try:
+        device = make_device(conf.core, dict(getattr(conf, device_name, {}) or {}), profile)
+    except (ConfigError, ValueError, OSError) as exc:
+        return sr.fail(f"teleop-master: device {device_name!r} failed to start: {exc}")
+    operator = InteractiveInput() if interactive else ScriptedInput.from_profile(profile)
+    recorder = sr.open_recorder(record, conf.recorder, "master", chash)
+    transport = None
+    station = None
+    try:
+        transport = Transport(zconf, conf.station.vehicle_id, role="master")
+        link = ZenohLink(transport, "aerial", inbound=("wrench",), tap=sr.link_tap(recorder, "master"))
+        clock = WallClock(1.0 / conf.station.rate_hz)
+        station = MasterStation(conf.station, MasterCore(conf.core), device, link, clock, operator,
+                                signals=recorder.record_signals if recorder else None, config_hash=chash)
+        if interactive:
+            print("keys: e engage, d disengage, h home, 1-4 position/attitude/full/position_yaw, q quit",
+                  flush=True)
+        print(f"teleop-master: vehicle {conf.station.vehicle_id}, device {device_name}, "
+              f"{conf.station.rate_hz:.0f} Hz, config {chash}", flush=True)
+        reason = sr.run_loop(station.step, clock, stop, duration_s=duration_s,
+                             should_quit=lambda: station.quit_requested,
+                             status=lambda: f"master {station.out.state if station.out else 'starting'}")
+        print(f"teleop-master: stopping ({reason})", flush=True)
+        return 0 if not reason.startswith("error") else 1
+    finally:
+        if station is not None:
+            station.shutdown("process exit")
+        try:
+            device.close()
+        except Exception:  # noqa: BLE001 - the stop path never raises
+            pass
+        if recorder is not None:
+            recorder.close()
+        if transport is not None:
+            transport.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""What both station CLIs share: arguments, plugin lookup, Zenoh link setup, recording, the fixed-rate
+loop with clean shutdown (SIGTERM/SIGINT), and systemd READY/WATCHDOG notification.
+
+The loop never prints per cycle; a failed step is caught once, reported, and ends the loop through the
+station's own shutdown path (backend/device left in their safe state).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from teleop.config import ConfigError
+from teleop.sdnotify import SdNotifier, WatchdogPacer
+
+
+def add_common_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--vehicle-id", default=None, help="vehicle id (overrides station.vehicle_id)")
+    ap.add_argument("--config", default=None, help="station TOML config (default: built-in paper defaults)")
+    ap.add_argument("--zenoh", default=None, help="Zenoh JSON5 config (see deploy/zenoh/)")
+    ap.add_argument("--listen", action="append", default=[], help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7450")
+    ap.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override, e.g. core.interaction.theta_R_deg=10 (repeatable)")
+    ap.add_argument("--record", default=None, help="write an MCAP recording to this file")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+
+
+def plugin(group: str, name: str) -> Any:
+    """Load entry point ``name`` of ``group`` (e.g. omniteleop.backends / sim)."""
+    eps = {ep.name: ep for ep in entry_points(group=group)}
+    if name not in eps:
+        raise ConfigError(f"no {group.split('.')[-1][:-1]} named {name!r} (installed: {', '.join(sorted(eps))})")
+    return eps[name].load()
+
+
+def zenoh_config(args: argparse.Namespace) -> Any:
+    from teleop.transport import ZenohConfig
+
+    over: dict[str, Any] = {}
+    if args.listen:
+        over["listen"] = tuple(args.listen)
+    if args.connect:
+        over["connect"] = tuple(args.connect)
+    if args.zenoh:
+        return ZenohConfig.from_file(args.zenoh, **over)
+    return ZenohConfig(**over)
+
+
+def open_recorder(path: str | None, config: Any, role: str, config_hash: str) -> Any:
+    if not path:
+        return None
+    from schemas.json_schema import message_schema
+    from teleop.link import STREAMS
+    from teleop.recorder import Recorder
+
+    topics = {f"{role}/{d}/{s}": message_schema(cls) for s, cls in STREAMS.items() for d in ("tx", "rx")}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return Recorder(path, config, schemas=topics, metadata={"station": role, "config_hash": config_hash})
+
+
+def link_tap(recorder: Any, role: str) -> Callable[[str, str, bytes, int], None] | None:
+    if recorder is None:
+        return None
+    return lambda direction, stream, payload, t_ns: recorder.record_message(f"{role}/{direction}/{stream}",
+                                                                             payload, t_ns)
+
+
+class StopFlag:
+    """Set by SIGTERM/SIGINT; the loop checks it every cycle."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.reason = ""
+
+    def install(self) -> None:
+        def handler(signum: int, _frame: Any) -> None:
+            self.reason = signal.Signals(signum).name
+            self.event.set()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+
+def run_loop(step: Callable[[], None], clock: Any, stop: StopFlag, *, duration_s: float | None = None,
+             should_quit: Callable[[], bool] = lambda: False, status: Callable[[], str] = lambda: "") -> str:
+    """Fixed-rate loop until stopped; returns why it ended. Notifies systemd (READY, WATCHDOG, STOPPING)."""
+    notifier = SdNotifier.from_env()
+    pacer = WatchdogPacer(notifier)
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    first = True
+    reason = "stopped"
+    try:
+        while True:
+            clock.wait()
+            step()
+            now = time.monotonic()
+            if first:
+                notifier.ready(status())
+                first = False
+            pacer.tick(now)
+            if stop.event.is_set():
+                reason = stop.reason or "signal"
+                break
+            if should_quit():
+                reason = "operator script finished"
+                break
+            if t_end is not None and now >= t_end:
+                reason = "duration reached"
+                break
+    except Exception as exc:  # noqa: BLE001 - report once, then the caller's safe shutdown runs
+        print(f"control loop error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        reason = f"error: {exc}"
+    notifier.stopping(reason)
+    notifier.close()
+    return reason
+
+
+def fail(msg: str) -> int:
+    print(msg, file=sys.stderr)
+    return 2
