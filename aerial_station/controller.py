@@ -15,6 +15,7 @@ c_p = 2; K_Om = 18 J, K_R = 64 J, k_iR / eps_R = 32 J, c_R = 4.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,10 +63,14 @@ class Controller:
         self.K_p, self.K_v = np.array(params.K_p), np.array(params.K_v)
         self.K_R, self.K_Om = np.array(params.K_R), np.array(params.K_Om)
         self.k_ip, self.k_iR = np.array(params.k_ip), np.array(params.k_iR)
-        self.nu_p = np.zeros(3)  # robust integral, position [N] (W)
-        self.nu_R = np.zeros(3)  # robust integral, attitude [N m] (B1)
-        self.s_p = np.zeros(3)
-        self.s_R = np.zeros(3)
+        self.nu = np.zeros(6)  # robust integrals [nu_p (W) [N]; nu_R (B1) [N m]]
+        self.nu_p = self.nu[:3]  # views
+        self.nu_R = self.nu[3:]
+        self._s = (0.0,) * 6  # filtered errors [s_p; s_R]
+        self._dxi = np.zeros(6)
+        self.J_tuple = tuple(float(x) for x in vehicle.inertia)
+        self.gains_tuple = tuple(float(x) for x in (*params.K_p, *params.K_v, *params.K_R, *params.K_Om))
+        self.ki_tuple = tuple(float(x) for x in (*params.k_ip, *params.k_iR))
         self.e_p = np.zeros(3)
         self.e_R = np.zeros(3)
         self.w = np.zeros(6)
@@ -74,44 +79,92 @@ class Controller:
         self._mg = np.array([0.0, 0.0, self.m * GRAVITY])
 
     def reset(self) -> None:
-        self.nu_p[:] = 0.0
-        self.nu_R[:] = 0.0
+        self.nu[:] = 0.0
+        self._s = (0.0,) * 6
 
     def compute(self, p, v, R, Om, p_d, v_d, R_d, Om_d, dv_d, dOm_d):
-        """Wrench w = [f_B1; tau_B1], its dxi_d-free part w0 and G (eq. 2). Returned arrays are buffers."""
-        e_p = p - p_d
-        e_v = v - v_d
-        Psi = R.T @ R_d
-        M = Psi - Psi.T  # e_R = 1/2 (Psi^T - Psi)^vee
-        e_R = np.array([0.5 * M[1, 2], 0.5 * M[2, 0], 0.5 * M[0, 1]])
-        PsiOm_d = Psi @ Om_d
-        e_Om = Om - PsiOm_d
-        self.s_p = e_v + self.params.c_p * e_p
-        self.s_R = e_Om + self.params.c_R * e_R
-        self.e_p, self.e_R = e_p, e_R
-        RT = R.T
-        # w0: force part (eq. 2 without m dv_d), torque part (without J Psi dOm_d)
-        self.w0[:3] = RT @ (self._mg - self.K_p * e_p - self.K_v * e_v - self.nu_p)
-        JOm = self.Jd * Om
-        x = Om[1] * PsiOm_d[2] - Om[2] * PsiOm_d[1], Om[2] * PsiOm_d[0] - Om[0] * PsiOm_d[2], \
-            Om[0] * PsiOm_d[1] - Om[1] * PsiOm_d[0]  # Om^ Psi Om_d
-        self.w0[3] = Om[1] * JOm[2] - Om[2] * JOm[1] - self.Jd[0] * x[0]
-        self.w0[4] = Om[2] * JOm[0] - Om[0] * JOm[2] - self.Jd[1] * x[1]
-        self.w0[5] = Om[0] * JOm[1] - Om[1] * JOm[0] - self.Jd[2] * x[2]
-        self.w0[3:] -= self.K_R * e_R + self.K_Om * e_Om + self.nu_R
-        self.G[:3, :3] = self.m * RT
-        self.G[3:, 3:] = self.Jd[:, None] * Psi
-        self.w[:3] = self.w0[:3] + self.G[:3, :3] @ dv_d
-        self.w[3:] = self.w0[3:] + self.G[3:, 3:] @ dOm_d
-        return self.w, self.w0, self.G
+        """Wrench w = [f_B1; tau_B1], its dxi_d-free part w0 and G (eq. 2). Returned arrays are buffers.
+
+        Written with scalar arithmetic on Python floats: for 3-vectors this is several times faster
+        than a chain of small NumPy calls, and the control period is dominated by such calls."""
+        pr = self.params
+        m = self.m
+        J1, J2, J3 = self.J_tuple
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+        d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d.ravel().tolist()
+        # Psi = R^T R_d
+        P00 = r00 * d00 + r10 * d10 + r20 * d20
+        P01 = r00 * d01 + r10 * d11 + r20 * d21
+        P02 = r00 * d02 + r10 * d12 + r20 * d22
+        P10 = r01 * d00 + r11 * d10 + r21 * d20
+        P11 = r01 * d01 + r11 * d11 + r21 * d21
+        P12 = r01 * d02 + r11 * d12 + r21 * d22
+        P20 = r02 * d00 + r12 * d10 + r22 * d20
+        P21 = r02 * d01 + r12 * d11 + r22 * d21
+        P22 = r02 * d02 + r12 * d12 + r22 * d22
+        eR1, eR2, eR3 = 0.5 * (P12 - P21), 0.5 * (P20 - P02), 0.5 * (P01 - P10)  # 1/2 (Psi^T - Psi)^vee
+        w1, w2, w3 = Om.tolist()
+        o1, o2, o3 = Om_d.tolist()
+        q1 = P00 * o1 + P01 * o2 + P02 * o3  # Psi Om_d
+        q2 = P10 * o1 + P11 * o2 + P12 * o3
+        q3 = P20 * o1 + P21 * o2 + P22 * o3
+        eO1, eO2, eO3 = w1 - q1, w2 - q2, w3 - q3
+        px, py, pz = p.tolist()
+        dx, dy, dz = p_d.tolist()
+        vx, vy, vz = v.tolist()
+        ux, uy, uz = v_d.tolist()
+        ep1, ep2, ep3 = px - dx, py - dy, pz - dz
+        ev1, ev2, ev3 = vx - ux, vy - uy, vz - uz
+        c_p, c_R = pr.c_p, pr.c_R
+        self._s = (ev1 + c_p * ep1, ev2 + c_p * ep2, ev3 + c_p * ep3,
+                   eO1 + c_R * eR1, eO2 + c_R * eR2, eO3 + c_R * eR3)
+        self.e_p[:] = (ep1, ep2, ep3)
+        self.e_R[:] = (eR1, eR2, eR3)
+        Kp1, Kp2, Kp3, Kv1, Kv2, Kv3, KR1, KR2, KR3, KO1, KO2, KO3 = self.gains_tuple
+        n1, n2, n3, m1, m2, m3 = self.nu.tolist()
+        # force in W without the feedforward: m g e3 - K_p e_p - K_v e_v - nu_p
+        gx = -Kp1 * ep1 - Kv1 * ev1 - n1
+        gy = -Kp2 * ep2 - Kv2 * ev2 - n2
+        gz = m * GRAVITY - Kp3 * ep3 - Kv3 * ev3 - n3
+        # torque: Om x J Om - J (Om x Psi Om_d) - K_R e_R - K_Om e_Om - nu_R
+        j1, j2, j3 = J1 * w1, J2 * w2, J3 * w3
+        t1 = (w2 * j3 - w3 * j2) - J1 * (w2 * q3 - w3 * q2) - KR1 * eR1 - KO1 * eO1 - m1
+        t2 = (w3 * j1 - w1 * j3) - J2 * (w3 * q1 - w1 * q3) - KR2 * eR2 - KO2 * eO2 - m2
+        t3 = (w1 * j2 - w2 * j1) - J3 * (w1 * q2 - w2 * q1) - KR3 * eR3 - KO3 * eO3 - m3
+        self.w0[:] = (r00 * gx + r10 * gy + r20 * gz, r01 * gx + r11 * gy + r21 * gz,
+                      r02 * gx + r12 * gy + r22 * gz, t1, t2, t3)
+        G = self.G
+        G[0, :3] = (m * r00, m * r10, m * r20)
+        G[1, :3] = (m * r01, m * r11, m * r21)
+        G[2, :3] = (m * r02, m * r12, m * r22)
+        G[3, 3:] = (J1 * P00, J1 * P01, J1 * P02)
+        G[4, 3:] = (J2 * P10, J2 * P11, J2 * P12)
+        G[5, 3:] = (J3 * P20, J3 * P21, J3 * P22)
+        self._dxi[:3] = dv_d
+        self._dxi[3:] = dOm_d
+        np.matmul(G, self._dxi, out=self.w)
+        self.w += self.w0
+        return self.w, self.w0, G
+
+    @property
+    def s_p(self) -> np.ndarray:
+        return np.array(self._s[:3])
+
+    @property
+    def s_R(self) -> np.ndarray:
+        return np.array(self._s[3:])
 
     def integrate(self, dt: float) -> None:
         """Advance the robust integrals with the last filtered errors (explicit Euler, anti-windup clip)."""
         p = self.params
-        self.nu_p += dt * self.k_ip * np.tanh(self.s_p / p.eps_p)
-        self.nu_R += dt * self.k_iR * np.tanh(self.s_R / p.eps_R)
-        np.clip(self.nu_p, -p.nu_p_max, p.nu_p_max, out=self.nu_p)
-        np.clip(self.nu_R, -p.nu_R_max, p.nu_R_max, out=self.nu_R)
+        ki = self.ki_tuple
+        nu = self.nu.tolist()
+        out = []
+        for k in range(6):
+            eps, lim = (p.eps_p, p.nu_p_max) if k < 3 else (p.eps_R, p.nu_R_max)
+            x = nu[k] + dt * ki[k] * math.tanh(self._s[k] / eps)
+            out.append(lim if x > lim else (-lim if x < -lim else x))
+        self.nu[:] = out
 
 
 def rotor_maps(B_pinv_rotors: np.ndarray, G: np.ndarray, w0: np.ndarray, A_out=None, b_out=None):

@@ -79,6 +79,7 @@ class AerialCore:
         self.A = np.zeros((n, 2, 6))
         self.b = np.zeros((n, 2))
         self.T = np.zeros((n, 2))
+        self._A2, self._b2, self._T2 = self.A.reshape(2 * n, 6), self.b.reshape(2 * n), self.T.reshape(2 * n)
         self.jerk_nom = np.zeros(6)
         self._fallback_jerk = np.zeros(6)
         self._zero6 = np.zeros(6)
@@ -89,14 +90,20 @@ class AerialCore:
         hover = self.alloc.wrench_to_rotors(np.array([0.0, 0.0, vehicle.mass * GRAVITY, 0.0, 0.0, 0.0]))
         self.out = CoreOutput(
             thrust=hover[0].copy(), tilt=hover[1].copy(), wrench_body=np.zeros(6),
-            feedback_body=np.zeros(6), feedback_world=np.zeros(6), filter_feedback=self.fb.out, diag=self.diag,
+            feedback_body=np.zeros(6), feedback_world=np.zeros(6), filter_feedback=self.fb.out,
+            diag=self.diag,
         )
         self._anchored = False
         self._engaged_prev = False
 
     # -- state -------------------------------------------------------------------------------------
-    def reset(self, p: np.ndarray, R: np.ndarray) -> None:
-        """Re-anchor the desired pose at the measured pose; zero desired twist/accel and integrals."""
+    def reset(self, p, R: np.ndarray | None = None) -> None:
+        """Re-anchor the desired pose at the measured pose; zero desired twist/accel and integrals.
+
+        ``reset(p, R)`` or ``reset(state)`` with a ``teleop.protocols.VehicleState``-like object
+        (``p_world``, ``R_world_body``)."""
+        if R is None:
+            p, R = np.asarray(p.p_world, dtype=float), np.asarray(p.R_world_body, dtype=float)
         self.desired.reset(p, R)
         self.ctrl.reset()
         self.dob.reset()
@@ -114,8 +121,8 @@ class AerialCore:
     # -- one period --------------------------------------------------------------------------------
     def step(self, p, v, R, omega, xi_c, engaged: bool = True) -> CoreOutput:
         d, o = self.diag, self.out
-        s = float(p.sum() + v.sum() + R.sum() + omega.sum() + xi_c.sum())
-        if not math.isfinite(s):
+        s = sum(p.tolist()) + sum(v.tolist()) + sum(R.ravel().tolist()) + sum(omega.tolist())
+        if not math.isfinite(s + sum(xi_c.tolist())):  # NaN/inf anywhere (or overflow) -> reject
             return self._reject()
         d.input_ok = True
         if not self._anchored or (engaged and not self._engaged_prev):
@@ -132,7 +139,8 @@ class AerialCore:
         if prm.interaction_filter_enabled:
             r1 = self.inter.solve(xi_c, p, v, R, omega, ds.p_d, ds.R_d)
             xi_1 = r1.xi
-            d.interaction_active, d.interaction_feasible, d.interaction_status = r1.active, r1.feasible, r1.status
+            d.interaction_active, d.interaction_feasible = r1.active, r1.feasible
+            d.interaction_status = r1.status
             d.slack[:] = r1.slack
         else:
             xi_1 = xi_c
@@ -140,13 +148,14 @@ class AerialCore:
             d.slack[:] = 0.0
 
         # controller at the current desired state: w0, G (eq. 2) and A_i, b_i (eq. 4)
-        w, w0, G = self.ctrl.compute(p, v, R, omega, ds.p_d, ds.v_d, ds.R_d, ds.Om_d, ds.dv_d, ds.dOm_d)
+        xd, dxd = ds.xi_d, ds.dxi_d
+        w, w0, G = self.ctrl.compute(p, v, R, omega, ds.p_d, xd[:3], ds.R_d, xd[3:], dxd[:3], dxd[3:])
         d.e_p[:] = self.ctrl.e_p
         d.e_R[:] = self.ctrl.e_R
-        Bp = self.alloc.B_pinv_rotors
-        np.matmul(Bp, G, out=self.A)
-        np.matmul(Bp, w0, out=self.b)
-        np.matmul(Bp, w, out=self.T)  # T_i = A_i dxi_e + b_i
+        Bp = self.alloc.B_pinv  # rows (2i, 2i+1) = E_i B^+, so 2-D products fill the (n_r, 2, .) views
+        np.matmul(Bp, G, out=self._A2)
+        np.matmul(Bp, w0, out=self._b2)
+        np.matmul(Bp, w, out=self._T2)  # T_i = A_i dxi_e + b_i
 
         # stage 2: saturation filter (eq. 22-28)
         sp = prm.saturation
@@ -155,7 +164,8 @@ class AerialCore:
             np.divide(ds.dxi_d, -sp.T_c2, out=self._fallback_jerk)  # fallback: desired accel -> 0
             r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self.vehicle.T_max, self._fallback_jerk)
             jerk_2 = r2.jerk
-            d.saturation_active, d.saturation_feasible, d.saturation_status = r2.active, r2.feasible, r2.status
+            d.saturation_active, d.saturation_feasible = r2.active, r2.feasible
+            d.saturation_status = r2.status
         else:
             jerk_2 = self.jerk_nom
             d.saturation_active, d.saturation_feasible, d.saturation_status = False, True, "disabled"
@@ -185,7 +195,8 @@ class AerialCore:
         if not math.isfinite(d.thrust_margin):
             return self._reject()
         if prm.clip_thrust:
-            np.clip(thrust, self.vehicle.T_min, self.vehicle.T_max, out=thrust)
+            np.minimum(thrust, self.vehicle.T_max, out=thrust)
+            np.maximum(thrust, self.vehicle.T_min, out=thrust)
         o.thrust[:] = thrust
         o.tilt[:] = np.arctan2(Ts, Tc)
         o.wrench_body[:] = self._w_cmd

@@ -77,9 +77,10 @@ class WrenchObserver:
             self._started = True
         f_model = R @ w_body[:3]
         f_model[2] -= self.m * GRAVITY
-        t_model = w_body[3:] - np.array(
-            [Om[1] * JOm[2] - Om[2] * JOm[1], Om[2] * JOm[0] - Om[0] * JOm[2], Om[0] * JOm[1] - Om[1] * JOm[0]]
-        )
+        w1, w2, w3 = Om.tolist()
+        j1, j2, j3 = JOm.tolist()
+        gyro = (w2 * j3 - w3 * j2, w3 * j1 - w1 * j3, w1 * j2 - w2 * j1)  # Om x J Om
+        t_model = w_body[3:] - np.array(gyro)
         self._int_f += dt * (f_model + self.f_hat)
         self._int_t += dt * (t_model + self.tau_hat)
         self.f_hat[:] = p.K_f * (h_f - self._h0_f - self._int_f)

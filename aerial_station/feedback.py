@@ -64,20 +64,30 @@ class FeedbackFilter:
         self.K1 = np.array(p.K1, dtype=float)
         self.K2 = np.array(p.K2, dtype=float)
         self.out = FeedbackWrench()
-        self._a = np.zeros(6)
+        self._cue = np.zeros((6, 2))
+        self._body = np.zeros((6, 2))
+        self._K12 = np.stack([self.K1, self.K2], axis=1)
+        self._wf = np.zeros((3, 2))
+        self._wt = np.zeros((3, 2))
 
     def compute(self, G, R, xi_1, xi_c, jerk_2, jerk_nom) -> FeedbackWrench:
         o, T_h = self.out, self.params.T_h
-        np.subtract(xi_1, xi_c, out=self._a)
-        self._a /= T_h  # a_1 (eq. 29)
-        np.matmul(G, self._a, out=o.interaction_body)
-        o.interaction_body *= self.K1
-        np.subtract(jerk_2, jerk_nom, out=self._a)
-        self._a *= T_h  # a_2 (eq. 30)
-        np.matmul(G, self._a, out=o.saturation_body)
-        o.saturation_body *= self.K2
-        np.add(o.interaction_body, o.saturation_body, out=o.total_body)  # eq. (31)
-        body_to_world(o.interaction_body, R, o.interaction_world)
-        body_to_world(o.saturation_body, R, o.saturation_world)
+        cue = self._cue  # columns a_1 (eq. 29), a_2 (eq. 30)
+        np.subtract(xi_1, xi_c, out=cue[:, 0])
+        cue[:, 0] /= T_h
+        np.subtract(jerk_2, jerk_nom, out=cue[:, 1])
+        cue[:, 1] *= T_h
+        body = self._body
+        np.matmul(G, cue, out=body)
+        body *= self._K12  # K1 w_filt1, K2 w_filt2
+        np.matmul(R, body[:3], out=self._wf)
+        np.matmul(R, body[3:], out=self._wt)
+        o.interaction_body[:] = body[:, 0]
+        o.saturation_body[:] = body[:, 1]
+        np.add(body[:, 0], body[:, 1], out=o.total_body)  # eq. (31)
+        o.interaction_world[:3] = self._wf[:, 0]
+        o.interaction_world[3:] = self._wt[:, 0]
+        o.saturation_world[:3] = self._wf[:, 1]
+        o.saturation_world[3:] = self._wt[:, 1]
         np.add(o.interaction_world, o.saturation_world, out=o.total_world)
         return o

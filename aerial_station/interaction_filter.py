@@ -94,6 +94,11 @@ class InteractionFilter:
         self.frac_lo = self.Wd[1:6:2] / (self.We[:3] + self.Wd[1:6:2])  # lower bound (slack d^+)
         self.frac_hi = self.Wd[0:6:2] / (self.We[:3] + self.Wd[0:6:2])  # upper bound (slack d^-)
         self.inv_We_R = 1.0 / self.We[3:]
+        self._eM = tuple(self.e_M.tolist())
+        self._fh = tuple(self.frac_hi.tolist())
+        self._fl = tuple(self.frac_lo.tolist())
+        self._iWR = tuple(self.inv_We_R.tolist())
+        self._iwd = 1.0 / float(self.Wd[6])
         self.xi = np.zeros(6)
         self.slack = np.zeros(7)
         self.result = InteractionResult(self.xi, self.slack)
@@ -120,11 +125,76 @@ class InteractionFilter:
         return base - span, base + span
 
     def solve(self, xi_c, p, v, R, omega, p_d, R_d) -> InteractionResult:
+        if self.params.solver == "fast":
+            return self._solve_fast(xi_c, p, v, R, omega, p_d, R_d)
         L, U = self.bounds(p, v, p_d)
         a, beta, _ = attitude_constraint(R, R_d, omega, self.theta_R, self.params.alpha_R)
         if self.params.solver == "fast":
             return self._solve_closed_form(xi_c, L, U, a, beta)
         return self._solve_qp(xi_c, L, U, a, beta)
+
+    def _solve_fast(self, xi_c, p, v, R, omega, p_d, R_d) -> InteractionResult:
+        """The closed form of :meth:`_solve_closed_form` in scalar arithmetic (same formulas, fewer calls)."""
+        prm = self.params
+        ap = prm.alpha_p
+        xc = xi_c.tolist()
+        pp, vv, dd = p.tolist(), v.tolist(), p_d.tolist()
+        eM, fh, fl, We_R = self._eM, self._fh, self._fl, self._iWR
+        xi, sl = [0.0] * 6, [0.0] * 7
+        active = False
+        for i in range(3):
+            base = vv[i] + ap * (pp[i] - dd[i])
+            U = base + ap * eM[i]
+            L = base - ap * eM[i]
+            c = xc[i]
+            if c > U:  # upper bound violated: slack d^- takes (1 - frac) of the step
+                xi[i] = c - fh[i] * (c - U)
+                sl[2 * i] = (1.0 - fh[i]) * (c - U)
+                active = True
+            elif c < L:
+                xi[i] = c + fl[i] * (L - c)
+                sl[2 * i + 1] = (1.0 - fl[i]) * (L - c)
+                active = True
+            else:
+                xi[i] = c
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+        d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d.ravel().tolist()
+        P00 = r00 * d00 + r10 * d10 + r20 * d20
+        P01 = r00 * d01 + r10 * d11 + r20 * d21
+        P02 = r00 * d02 + r10 * d12 + r20 * d22
+        P10 = r01 * d00 + r11 * d10 + r21 * d20
+        P11 = r01 * d01 + r11 * d11 + r21 * d21
+        P12 = r01 * d02 + r11 * d12 + r21 * d22
+        P20 = r02 * d00 + r12 * d10 + r22 * d20
+        P21 = r02 * d01 + r12 * d11 + r22 * d21
+        P22 = r02 * d02 + r12 * d12 + r22 * d22
+        e1, e2, e3 = 0.5 * (P12 - P21), 0.5 * (P20 - P02), 0.5 * (P01 - P10)
+        tr = 0.5 * (P00 + P11 + P22)
+        # g = 2 e_R^T E(Psi), E = 1/2 (tr(Psi) I - Psi^T)  (eq. 18): g_j = 2 (tr/2 e_j - 1/2 sum_k e_k Psi_jk)
+        g1 = 2.0 * (tr * e1 - 0.5 * (e1 * P00 + e2 * P01 + e3 * P02))
+        g2 = 2.0 * (tr * e2 - 0.5 * (e1 * P10 + e2 * P11 + e3 * P12))
+        g3 = 2.0 * (tr * e3 - 0.5 * (e1 * P20 + e2 * P21 + e3 * P22))
+        a1 = g1 * P00 + g2 * P10 + g3 * P20  # a = (g Psi)^T
+        a2 = g1 * P01 + g2 * P11 + g3 * P21
+        a3 = g1 * P02 + g2 * P12 + g3 * P22
+        w1, w2, w3 = omega.tolist()
+        th = self.theta_R
+        beta = g1 * w1 + g2 * w2 + g3 * w3 - prm.alpha_R * (th * th - (e1 * e1 + e2 * e2 + e3 * e3))
+        o1, o2, o3 = xc[3], xc[4], xc[5]
+        gap = beta - (a1 * o1 + a2 * o2 + a3 * o3)
+        if gap > 0.0:  # halfspace projection in the W_e metric with the slack penalty (eq. 21)
+            b1, b2, b3 = We_R[0] * a1, We_R[1] * a2, We_R[2] * a3
+            lam = gap / (a1 * b1 + a2 * b2 + a3 * b3 + self._iwd)
+            xi[3], xi[4], xi[5] = o1 + lam * b1, o2 + lam * b2, o3 + lam * b3
+            sl[6] = lam * self._iwd
+            active = True
+        else:
+            xi[3], xi[4], xi[5] = o1, o2, o3
+        self.xi[:] = xi
+        self.slack[:] = sl
+        r = self.result
+        r.active, r.feasible, r.status = active, True, "ok"
+        return r
 
     def _solve_closed_form(self, xi_c, L, U, a, beta) -> InteractionResult:
         v_c = xi_c[:3]

@@ -32,7 +32,9 @@ class AerialCoreParams:
         metadata=doc('QP path for both filters: "fast" (closed form + direct DAQP) or a qpsolvers name'),
     )
     interaction_filter_enabled: bool = field(default=True, metadata=doc("run stage 1 (else xi_1 = xi_c)"))
-    saturation_filter_enabled: bool = field(default=True, metadata=doc("run stage 2 (else jerk_2 = jerk_nom)"))
+    saturation_filter_enabled: bool = field(
+        default=True, metadata=doc("run stage 2 (else jerk_2 = jerk_nom)")
+    )
     clip_thrust: bool = field(default=True, metadata=doc("clip commanded thrusts to [T_min, T_max]"))
     controller: ControllerParams = field(default_factory=ControllerParams, metadata=doc("controller gains"))
     interaction: InteractionFilterParams = field(

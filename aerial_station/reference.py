@@ -10,9 +10,23 @@ dxi_d = [dv_d; dOm_d]. One step (semi-implicit Euler, the newest derivative driv
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from teleop.lie import exp_so3
+
+def exp_so3_into(w1: float, w2: float, w3: float, out: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula in scalar arithmetic (same as teleop.lie.exp_so3), written into ``out``."""
+    t2 = w1 * w1 + w2 * w2 + w3 * w3
+    if t2 < 1e-18:
+        a, b = 1.0, 0.5
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    out[0, :] = (1.0 - b * (w2 * w2 + w3 * w3), -a * w3 + b * w1 * w2, a * w2 + b * w1 * w3)
+    out[1, :] = (a * w3 + b * w1 * w2, 1.0 - b * (w1 * w1 + w3 * w3), -a * w1 + b * w2 * w3)
+    out[2, :] = (-a * w2 + b * w1 * w3, a * w1 + b * w2 * w3, 1.0 - b * (w1 * w1 + w2 * w2))
+    return out
 
 
 class DesiredState:
@@ -21,6 +35,8 @@ class DesiredState:
         self.R_d = np.eye(3)
         self.xi_d = np.zeros(6)  # [v_d; Om_d]
         self.dxi_d = np.zeros(6)  # [dv_d; dOm_d]
+        self._dR = np.eye(3)
+        self._n = 0
 
     @property
     def v_d(self) -> np.ndarray:
@@ -50,4 +66,10 @@ class DesiredState:
         self.dxi_d += dt * jerk
         self.xi_d += dt * self.dxi_d
         self.p_d += dt * self.xi_d[:3]
-        self.R_d[:] = self.R_d @ exp_so3(dt * self.xi_d[3:])
+        w1, w2, w3 = self.xi_d[3:].tolist()
+        exp_so3_into(dt * w1, dt * w2, dt * w3, self._dR)
+        np.matmul(self.R_d.copy(), self._dR, out=self.R_d)
+        self._n += 1
+        if self._n % 1000 == 0:  # keep R_d on SO(3) against round-off drift
+            U, _, Vt = np.linalg.svd(self.R_d)
+            self.R_d[:] = U @ Vt

@@ -28,7 +28,6 @@ i.e. keep the current desired acceleration); it is always finite and nothing rai
 from __future__ import annotations
 
 import warnings
-
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,6 +87,9 @@ class SaturationFilter:
         self.C_all = np.zeros((m_max, 6))  # rows 0..n-1: c_i = 2 A_i^T T_i (eq. 27); then guard cuts
         self.d_all = np.zeros(m_max)
         self.C = self.C_all[:n_rotors]
+        self._C3 = self.C.reshape(n_rotors, 1, 6)  # view: T_i^T A_i lands in C
+        self._TT2 = np.zeros((n_rotors, 2))
+        self._r_valid = False
         self.d = self.d_all[:n_rotors]
         self.h = np.zeros(n_rotors)
         self.r = np.zeros(n_rotors)  # discrete-guard radii
@@ -106,21 +108,32 @@ class SaturationFilter:
     def constraints(self, A: np.ndarray, T: np.ndarray, T_max) -> tuple[np.ndarray, np.ndarray]:
         """(C, d) with C jerk <= d the rows of eq. (27), h floored at h_floor (views into buffers)."""
         p = self.params
-        np.einsum("ik,ikj->ij", T, A, out=self.C)
+        np.matmul(T[:, None, :], A, out=self._C3)  # T_i^T A_i
         self.C *= 2.0
-        TT = np.einsum("ik,ik->i", T, T)
+        np.multiply(T, T, out=self._TT2)
+        TT = self._TT2.sum(axis=1)
         h_raw = np.square(T_max) - TT
         np.maximum(h_raw, p.h_floor, out=self.h)
         np.subtract(p.alpha_T * self.h, p.gamma_T / self.h, out=self.d)
-        np.sqrt(np.maximum(TT + min(p.alpha_T * p.dt, 1.0) * h_raw, 0.0), out=self.r)
+        self._TT, self._h_raw = TT, h_raw
+        self._r_valid = False
         return self.C, self.d
+
+    def radii(self) -> np.ndarray:
+        """Discrete-guard radii r_i = sqrt(||T_i||^2 + min(alpha_T dt, 1) h_i) (computed on demand)."""
+        if not self._r_valid:
+            k = min(self.params.alpha_T * self.params.dt, 1.0)
+            np.sqrt(np.maximum(self._TT + k * self._h_raw, 0.0), out=self.r)
+            self._r_valid = True
+        return self.r
 
     def predicted(self, A, T, jerk) -> np.ndarray:
         """T_i + dt A_i jerk, (n_r, 2)."""
-        np.matmul(A, jerk, out=self._Tn)
-        self._Tn *= self.params.dt
-        self._Tn += T
-        return self._Tn
+        Tn = self._Tn
+        np.matmul(A.reshape(2 * self.n, 6), jerk, out=Tn.reshape(2 * self.n))
+        Tn *= self.params.dt
+        Tn += T
+        return Tn
 
     def _qp(self, m: int):
         """Solve rows [:m]. The jerk is scaled to O(1) and rows normalised (paper rows ~1e2, guard cuts
@@ -152,7 +165,8 @@ class SaturationFilter:
     def _excess(self, A, T, jerk) -> np.ndarray:
         """||T_i + dt A_i jerk|| - r_i per rotor (> 0: outside the discrete-CBF disk)."""
         Tn = self.predicted(A, T, jerk)
-        return np.sqrt(np.einsum("ik,ik->i", Tn, Tn)) - self.r
+        np.multiply(Tn, Tn, out=self._TT2)
+        return np.sqrt(self._TT2.sum(axis=1)) - self.radii()
 
     def _add_cuts(self, A, T, excess, m: int) -> int:
         """Append the tangent cut n^T (T_i + dt A_i j) <= r_i for every rotor outside its disk."""
@@ -173,7 +187,7 @@ class SaturationFilter:
         x = jerk_nom
         r.guard_violation = 0.0
         for rnd in range(p.guard_cuts + 1):
-            if rnd > 0 or np.any(self.C @ x > self.d):
+            if rnd > 0 or (self.C @ x > self.d).any():
                 try:
                     x, r.status = self._qp(m)
                 except Exception as exc:  # a failed solve is data, not an exception in the loop
@@ -183,8 +197,8 @@ class SaturationFilter:
             if p.guard_cuts == 0:
                 break
             excess = self._excess(A, T, x)
-            r.guard_violation = max(float(excess.max()), 0.0)
-            if rnd == p.guard_cuts or r.guard_violation <= 1e-9 * (1.0 + float(self.r.max())):
+            r.guard_violation = max(excess.max().item(), 0.0)
+            if rnd == p.guard_cuts or r.guard_violation <= 1e-9 * (1.0 + self.r.max().item()):
                 break
             m = self._add_cuts(A, T, excess, m)
         self.jerk[:] = x

@@ -57,7 +57,7 @@ def run(steps: int, compare: bool) -> dict:
     worst = 0.0
     counts = {"interaction_active": 0, "saturation_active": 0, "saturation_infeasible_clarabel": 0}
     for k in range(steps):
-        plant.f_ext[0] = 8.0 if (k // 2000) % 2 == 1 else 0.0  # sustained pushes
+        plant.f_ext[0] = 8.0 if (k // 1000) % 2 == 1 else 0.0  # sustained pushes (5 s on, 5 s off)
         xi_c = command(k)
         outs = {}
         for name, core in cores.items():

@@ -40,6 +40,17 @@ def per_call_us(fn, n: int, batch: int = 50) -> np.ndarray:
     return out
 
 
+def cold_us(fn, n: int, gap_s: float = 0.002) -> np.ndarray:
+    """Per-call times [us] when calls are spaced like a control loop (caches and clocks go cold)."""
+    out = np.empty(n)
+    for i in range(n):
+        time.sleep(gap_s)
+        t0 = time.perf_counter_ns()
+        fn()
+        out[i] = (time.perf_counter_ns() - t0) / 1e3
+    return out
+
+
 def run(*, n: int) -> dict:
     rows = {}
     for msg in MESSAGES:
@@ -52,6 +63,9 @@ def run(*, n: int) -> dict:
             "encode_us_p50": float(np.median(enc)), "decode_us_p50": float(np.median(dec)),
             "roundtrip_us_p50": float(np.median(rt)), "roundtrip_us_p99": float(np.percentile(rt, 99)),
         }
+    twist = MESSAGES[0]
+    cold = cold_us(lambda: decode(encode(twist)), max(100, n // 100))
+    rows["TwistCommand"]["roundtrip_cold_us_p50"] = float(np.median(cold))
     return {"schema": f"{schemas.SCHEMA_MAJOR}.{schemas.SCHEMA_MINOR}", "calls": n, "types": rows,
             "target_twist_roundtrip_us": 10.0,
             "twist_roundtrip_ok": rows["TwistCommand"]["roundtrip_us_p50"] <= 10.0}
@@ -67,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in res["types"].items():
         print(f"{name:16} {r['bytes']:6d} {r['encode_us_p50']:8.2f} {r['decode_us_p50']:8.2f} "
               f"{r['roundtrip_us_p50']:10.2f} {r['roundtrip_us_p99']:10.2f}")
-    print(f"TwistCommand round trip <= 10 us: {'OK' if res['twist_roundtrip_ok'] else 'MISSED'}")
+    print(f"TwistCommand round trip <= 10 us: {'OK' if res['twist_roundtrip_ok'] else 'MISSED'}; "
+          f"one call every 2 ms (cold caches, like the 200 Hz loop): "
+          f"{res['types']['TwistCommand']['roundtrip_cold_us_p50']:.1f} us")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(res, fh, indent=2)

@@ -10,6 +10,7 @@ Target: full step p99 <= 200 us (one 1 kHz period leaves the rest for I/O).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import platform
 import sys
@@ -58,22 +59,30 @@ def run(*, n: int) -> dict:
     fb = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
     state = {"js": sim.read_state()}
 
-    def loop_step():
-        out = core.step(state["js"], fb, 0.01, engage=True)
-        sim.write_torque(out.tau)
+    pc = time.perf_counter_ns
 
-    def sim_step():
-        sim.step()
-        state["js"] = sim.read_state()
+    def lockstep(n_steps: int, core_us: np.ndarray | None = None, sim_us: np.ndarray | None = None):
+        for i in range(n_steps):  # interleaved, as in the lockstep runner; core.step timed alone
+            a = pc()
+            out = core.step(state["js"], fb, 0.01, engage=True)
+            b = pc()
+            sim.write_torque(out.tau)
+            sim.step()
+            state["js"] = sim.read_state()
+            c = pc()
+            if core_us is not None:
+                core_us[i], sim_us[i] = (b - a) / 1e3, (c - b) / 1e3
 
-    for _ in range(500):  # warm up, home, engage
-        loop_step()
-        sim_step()
-    core_us = np.empty(n)
-    sim_us = np.empty(n)
-    for i in range(n):  # interleaved, as in the lockstep runner
-        core_us[i] = _timed(loop_step, 1)[0]
-        sim_us[i] = _timed(sim_step, 1)[0]
+    lockstep(500)  # warm up, home, engage
+    core_us, sim_us = np.empty(n), np.empty(n)
+    lockstep(n, core_us, sim_us)
+    core_nogc = np.empty(n)
+    gc.collect()
+    gc.disable()  # what a station gets with gc.disable()/gc.freeze() after start-up
+    try:
+        lockstep(n, core_nogc, np.empty(n))
+    finally:
+        gc.enable()
     js = state["js"]
     a = core.admittance
     stages = {
@@ -87,7 +96,11 @@ def run(*, n: int) -> dict:
         ),
         "deadband map (eq. 10)": lambda: core.command.map(core.out.e_ee),
     }
-    res = {"master_core_step": _stats(core_us), "arm_sim_step": _stats(sim_us)}
+    res = {
+        "master_core_step": _stats(core_us),
+        "master_core_step_gc_off": _stats(core_nogc),
+        "arm_sim_step": _stats(sim_us),
+    }
     res["stages"] = {k: _stats(_timed(f, max(n // 2, 200))) for k, f in stages.items()}
     res["target_p99_us"] = TARGET_P99_US
     res["meets_target"] = res["master_core_step"]["p99_us"] <= TARGET_P99_US
@@ -100,7 +113,11 @@ def run(*, n: int) -> dict:
 
 
 def _table(res: dict) -> str:
-    rows = [("master core step", res["master_core_step"]), ("arm sim step", res["arm_sim_step"])]
+    rows = [
+        ("master core step", res["master_core_step"]),
+        ("master core step (gc off)", res["master_core_step_gc_off"]),
+        ("arm sim step (+ read/write)", res["arm_sim_step"]),
+    ]
     rows += [(f"  {k}", v) for k, v in res["stages"].items()]
     lines = [f"{'stage':32s} {'p50 us':>9s} {'p99 us':>9s} {'max us':>9s}"]
     lines += [f"{k:32s} {v['p50_us']:9.1f} {v['p99_us']:9.1f} {v['max_us']:9.1f}" for k, v in rows]

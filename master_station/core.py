@@ -21,7 +21,9 @@ Engagement states: HOMING -> IDLE <-> ENGAGED, FAULT.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -38,6 +40,8 @@ from .joint_control import JointControlParams, JointPD
 from .observer import MomentumObserver, ObserverParams
 
 HOMING, IDLE, ENGAGED, FAULT = "homing", "idle", "engaged", "fault"
+DEFAULT_TOML = Path(__file__).with_name("master_core.toml")
+_sum = np.add.reduce  # no Python-level wrapper: a few us less per call at 1 kHz
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,8 @@ class MasterCoreParams:
     engage: EngageParams = field(default_factory=EngageParams)
 
     @classmethod
-    def load(cls, path=None, overrides=()) -> MasterCoreParams:
+    def load(cls, path: str | Path | None = None, overrides: Iterable[str] = ()) -> MasterCoreParams:
+        """From a TOML file (default values for omitted keys) plus ``key=value`` overrides."""
         return load(cls, path, overrides)
 
 
@@ -173,7 +178,7 @@ class MasterCore:
             or js.q.shape != (n,)
             or js.dq.shape != (n,)
             or js.tau.shape != (n,)
-            or not math.isfinite(float(js.q.sum() + js.dq.sum() + js.tau.sum()))
+            or not math.isfinite(float(_sum(js.q) + _sum(js.dq) + _sum(js.tau)))
         ):
             return self._fault()
         if out.state == FAULT or not self._started:

@@ -56,7 +56,7 @@ class FeedbackIntake:
             if not (math.isfinite(age) and age >= 0.0):
                 pass  # no valid stamp (e.g. inf = never received): missing, not malformed
             # a sum is finite iff every element is (huge finite values overflowing are rejected too)
-            elif w.shape == (6,) and math.isfinite(float(w.sum())):
+            elif w.shape == (6,) and math.isfinite(float(np.add.reduce(w))):
                 self.w_world[:] = w
                 self.age = float(age)
                 accepted = True

@@ -82,11 +82,12 @@ class DlsIK:
         z *= pr.posture_gain
         z += pr.limit_gain * (np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0))
         dq = Jpinv @ (pr.gain * e - J @ z) + z  # = J# k e + (I - J# J) z
-        peak = float(np.max(np.abs(dq)))
+        peak = float(np.maximum.reduce(np.abs(dq)))
         if peak > pr.max_step:
             dq *= pr.max_step / peak
         q += dq
-        np.clip(q, self.lo, self.hi, out=q)
+        np.minimum(q, self.hi, out=q)  # joint limits (clip without np.clip's wrapper cost)
+        np.maximum(q, self.lo, out=q)
         return q
 
     def reset(self, q: np.ndarray) -> None:

@@ -2,10 +2,16 @@
 
     tau = g(q) + tau_f_ff(dq_des) + K_p (q_des - q) + K_d (dq_des - dq) - k_c r,  |tau_i| <= tau_max_i
 
-The last term cancels the observer residual r ~ J^T w_ext (a disturbance-observer feed-forward):
-the operator's push is then carried by the *admittance* (eq. 9), not by the PD's own compliance, so
-the handle sits at p_d instead of lagging it by J K_p^-1 J^T f. The observer itself is unaffected
-(it subtracts the applied torque), and at frequencies above K_E the PD alone holds the arm.
+Under a steady hand force f the handle therefore sits at p_d plus the PD's static deflection
+J K_p^-1 J^T f (a stiff series spring, ~150 N/m at the handle, in series with the admittance's
+P_t = 40 N/m). The command (eq. 10) uses p_d, so this only changes the feel, not the twist.
+
+The optional last term (k_c = ``ext_comp``) cancels the observer residual r ~ J^T w_ext, a
+disturbance-observer feed-forward that would remove that deflection. It is OFF by default: in the
+sim it destabilises the arm as soon as the operator's grasp is stiff (k_hand >= 1000 N/m limit-
+cycles at ~15 rad/s), because the 25 ms observer lag sits inside the hand-arm resonance. Higher
+K_p shrinks the deflection but also the margin against a very stiff grasp (3 x K_p fails at
+10 kN/m); the defaults stay stable from 200 N/m to 10 kN/m (tests/master_station/test_core.py).
 
 K_p, K_d are chosen per joint against the reflected inertia (armature + link): at 1 kHz the
 closed joint loop must stay well below the Nyquist rate; defaults give ~15-25 Hz joint bandwidth
@@ -33,10 +39,8 @@ class JointControlParams:
         default=1.0, metadata=doc("fraction of the observer's nominal friction fed forward on dq_des [-]")
     )
     ext_comp: float = field(
-        default=1.0,
-        metadata=doc(
-            "fraction of the observer residual r cancelled in tau (disturbance-observer feed-forward) [-]"
-        ),
+        default=0.0,
+        metadata=doc("fraction of the observer residual r cancelled in tau (DOB feed-forward, see above)"),
     )
     tau_scale: float = field(
         default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]")
@@ -59,6 +63,7 @@ class JointPD:
         self.kp = np.asarray(params.kp, dtype=float)
         self.kd = np.asarray(params.kd, dtype=float)
         self.tau_max = params.tau_scale * np.asarray(tau_max, dtype=float)
+        self._neg_tau_max = -self.tau_max
         self.b = params.friction_ff * (
             np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous)
         )
@@ -86,8 +91,9 @@ class JointPD:
         tau += self.b * dq_des + self.fc * np.tanh(dq_des / self.eps)
         if r is not None and self.params.ext_comp != 0.0:
             tau -= self.params.ext_comp * r
-        np.greater(np.abs(tau), self.tau_max, out=self.saturated)
-        np.clip(tau, -self.tau_max, self.tau_max, out=tau)
+        np.greater(np.abs(tau), self.tau_max, out=self.saturated)  # before clipping
+        np.minimum(tau, self.tau_max, out=tau)
+        np.maximum(tau, self._neg_tau_max, out=tau)
         return tau
 
     def gravity_only(self, g: np.ndarray) -> np.ndarray:

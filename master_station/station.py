@@ -67,15 +67,21 @@ class MasterStation:
         self.quit_requested = False
         self._prev_state = ""
         self._prev_link: bool | None = None
+        self._lost_ns = 0
         self.out = None
 
     def _event(self, severity: str, code: str, text: str, now: int) -> None:
         self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)
 
     def feedback_age_s(self, now: int) -> float:
-        if self._fb_t_ns is None or self.link.peer_alive() is False:
+        """Age of the newest feedback by our clock; a lost aerial liveliness token makes it at least
+        the timeout, so the ramp to zero starts at once and runs on clock time, not on loop counts."""
+        if self._fb_t_ns is None:
             return math.inf
-        return (now - self._fb_t_ns) * 1e-9
+        age = (now - self._fb_t_ns) * 1e-9
+        if self.link.peer_alive() is False:
+            age = max(age, self.core.params.feedback.timeout + (now - self._lost_ns) * 1e-9)
+        return age
 
     def step(self) -> None:
         now = self.clock.now_ns()
@@ -116,6 +122,8 @@ class MasterStation:
             self._prev_state = out.state
             self._send_status(now)
         alive = self.link.peer_alive()
+        if alive is False and self._prev_link is not False:
+            self._lost_ns = now
         if alive != self._prev_link and alive is not None:
             self._event("info" if alive else "warning", "link.up" if alive else "link.lost",
                         "aerial station " + ("present" if alive else "liveliness lost"), now)

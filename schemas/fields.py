@@ -119,13 +119,15 @@ class Vec(Kind):
         if k != self.n and not (self.n_max and self.n <= k <= self.n_max):
             want = f"{self.n}..{self.n_max}" if self.n_max else str(self.n)
             raise FieldError(f"expected {want} numbers, got {k}")
+        all_float = True
         for x in value:
-            t = type(x)
-            if t is not float and t is not int:
-                raise FieldError(f"expected numbers, got {t.__name__}")
-            if x - x != 0:
+            if type(x) is not float:
+                if type(x) is not int:
+                    raise FieldError(f"expected numbers, got {type(x).__name__}")
+                all_float = False
+            elif x - x != 0.0:
                 raise FieldError(f"non-finite number {x!r}")
-        return tuple(map(float, value))
+        return tuple(value) if all_float else tuple(map(float, value))
 
     def coerce(self, value: Any) -> tuple[float, ...]:
         if isinstance(value, str | bytes | dict):

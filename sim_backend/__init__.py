@@ -5,6 +5,8 @@ interaction world (contact surfaces, cart, plug, box, pulls, gusts), configured 
 operator-hand model live in ``master_arm_sim`` / ``operator``.
 """
 
+from pathlib import Path
+
 from sim_backend.vehicle_config import (
     MismatchConfig,
     SensorConfig,
@@ -16,7 +18,7 @@ from sim_backend.vehicle_sim import FAULTS, SimTruth, VehicleSim
 from sim_backend.world import World, WorldState
 from sim_backend.world_config import WorldConfig, load_world_config
 
-SCENARIO_DIR = __import__("pathlib").Path(__file__).parent / "scenarios"
+SCENARIO_DIR = Path(__file__).parent / "scenarios"  # packaged scenario files (*.toml)
 
 __all__ = [
     "FAULTS",

@@ -14,16 +14,32 @@ script of timed segments (loadable from TOML as a list of tables):
 
 All wrenches are world-aligned at the handle origin (pinocchio LOCAL_WORLD_ALIGNED), so the arm
 sim applies tau_ext = J^T w. Feedback wrenches on the arm therefore really push the hand's spring.
+
+Example profile (TOML)::
+
+    stiffness_t = 200.0
+    [[segments]]
+    kind = "hold"
+    duration = 1.0
+    [[segments]]
+    kind = "move"
+    duration = 3.0
+    offset = [0.06, 0.0, 0.0]
+    move_time = 0.8
+    [[segments]]
+    kind = "release"
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from teleop.config import doc
+from teleop.config import doc, load
 from teleop.lie import exp_so3, log_so3
 
 Kind = Literal["hold", "move", "push", "wrench", "release", "none"]
@@ -68,6 +84,11 @@ class OperatorHand:
         self._R_anchor = np.eye(3)
         self.w = np.zeros(6)  # last wrench [N, N m]
         self.p_target = np.zeros(3)  # last intended hand position (diagnostics) [m]
+
+    @classmethod
+    def from_toml(cls, path: str | Path, overrides: Iterable[str] = ()) -> OperatorHand:
+        """Hand model from a TOML file: top-level gains plus ``[[segments]]`` tables."""
+        return cls(load(HandParams, path, overrides))
 
     @classmethod
     def none(cls) -> OperatorHand:

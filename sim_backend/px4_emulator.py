@@ -132,7 +132,8 @@ class Px4Emulator:
                 msgs = parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - garbage never takes the emulator down
                 msgs = []
-            good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+            # unknown ids cannot be CRC-checked (no CRC_EXTRA): junk as far as we are concerned
+            good = [m for m in msgs if not isinstance(m, M.MAVLink_bad_data | M.MAVLink_unknown)]
             if not good:
                 self.bad_datagrams += 1
                 continue
@@ -212,19 +213,20 @@ class Px4Emulator:
     def _command(self, m) -> None:
         cmd, t = m.command, self.t
         text = ""
+        p1, p2, p3 = (_int(x) for x in (m.param1, m.param2, m.param3))  # NaN / unset -> 0
         if cmd == M.MAV_CMD_DO_SET_MODE:
-            if not int(m.param1) & mp.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not p1 & mp.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result, text = MAV_RESULT_UNSUPPORTED, "Only custom (PX4) modes are supported"
             else:
-                result, text = self.ap.set_mode(int(m.param2), int(m.param3), t)
+                result, text = self.ap.set_mode(p2, p3, t)
         elif cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            result, text = self.ap.arm(m.param1 > 0.5, int(m.param2) == 21196, t)
+            result, text = self.ap.arm(p1 == 1, p2 == 21196, t)
         elif cmd == M.MAV_CMD_NAV_LAND:
             result, text = self.ap.set_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LAND, t)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(int(m.param1), m.param2)
+            result = self._set_interval(p1, m.param2 if math.isfinite(m.param2) else 0.0)
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            result = self._request_message(int(m.param1))
+            result = self._request_message(p1)
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result = self._request_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         else:
@@ -334,6 +336,10 @@ class Px4Emulator:
             pass
         finally:
             self.sock.close()
+
+
+def _int(x: float) -> int:
+    return int(round(x)) if math.isfinite(x) else 0
 
 
 def run(*, config: EmulatorConfig) -> None:

@@ -134,6 +134,10 @@ class VehicleSim:
             self.step()
         return n
 
+    def advance(self, duration: float) -> int:
+        """Step for ``duration`` seconds of sim time (to the nearest step); returns the step count."""
+        return self.advance_to(self.t + duration)
+
     def _apply_payload(self) -> None:
         self._payload_version = self.world.payload_version
         payload = self.world.payload()

@@ -104,12 +104,10 @@ class World:
             self._hook_step(P[0], V[0], p, R, dt)
             F[0] += st.hook_force_world
         else:
-            st.in_contact = False
-            if st.tool_contact_force_world.any() or st.hook_force_world.any():
-                F[:] = 0.0
-                self.surfaces.surface_force[:] = 0.0
-                st.tool_contact_force_world[:] = 0.0
-                st.hook_force_world[:] = 0.0
+            st.in_contact = False  # nothing within reach: F is not used (nothing hooked either)
+            self.surfaces.surface_force[:] = 0.0
+            st.tool_contact_force_world[:] = 0.0
+            st.hook_force_world[:] = 0.0
             if self.cart is not None:
                 self.cart.free_step(dt)
             self._rearmed = True

@@ -11,7 +11,6 @@ import argparse
 import json
 import signal
 import socket
-import subprocess
 import sys
 import threading
 from importlib.metadata import entry_points
@@ -117,26 +116,40 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-# --- demo -------------------------------------------------------------------------------------------
-# PLACEHOLDER for the stations engineer: replace the body of cmd_demo with spawning the master and
-# aerial station processes (teleop-master / teleop-aerial) on loopback. For now it runs a loopback ping
-# between two subprocesses, which exercises schemas, transport, liveliness and latency end to end.
 def cmd_demo(args: argparse.Namespace) -> int:
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    base = [sys.executable, "-m", "teleop.cli", "ping", "--vehicle", args.vehicle]
-    server = subprocess.Popen([*base, "--serve", "--listen", ep, "--duration", str(args.duration + 30)])
+    from teleop.demo import cmd_demo as run
+
+    return run(args)
+
+
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """Print the merged configuration of one station (defaults + file + overrides) as TOML-like text."""
+    from teleop.config import ConfigError, to_dict
+
+    eps = {ep.name: ep for ep in entry_points(group="omniteleop.configs")}
+    if args.role not in eps:
+        print(f"teleop config: unknown station {args.role!r} (known: {', '.join(sorted(eps))})", file=sys.stderr)
+        return 2
     try:
-        count = str(int(args.duration * 200))
-        client = subprocess.run([*base, "--connect", ep, "--count", count], check=False)
-        return client.returncode
-    finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            server.wait(10)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait()
-# --- end demo ---------------------------------------------------------------------------------------
+        conf = eps[args.role].load()(args.config, tuple(args.overrides))
+    except (ConfigError, ValueError) as exc:
+        print(f"teleop config: {exc}", file=sys.stderr)
+        return 2
+    _print_toml(to_dict(conf))
+    return 0
+
+
+def _print_toml(d: dict, prefix: str = "") -> None:
+    scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+    tables = {k: v for k, v in d.items() if isinstance(v, dict)}
+    if prefix and (scalars or not tables):
+        print(f"\n[{prefix}]")
+    for k, v in scalars.items():
+        print(f"{k} = {json.dumps(v)}")
+    for k, v in tables.items():
+        _print_toml(v, f"{prefix}.{k}" if prefix else k)
+
+
 
 
 def _positive(tp: type, zero: bool = False) -> Any:
@@ -172,10 +185,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON line instead of a table")
     p.set_defaults(func=cmd_ping)
 
-    p = sub.add_parser("demo", help="run both stations on this machine (loopback)")
-    p.add_argument("--vehicle", default="vehicle0", help="vehicle id")
-    p.add_argument("--duration", type=float, default=5.0, help="run time [s]")
+    p = sub.add_parser("demo", help="both stations as processes over Zenoh on 127.0.0.1, sim backend, "
+                                    "scripted push-and-slide; writes a summary and plots")
+    from teleop.demo import add_arguments
+
+    add_arguments(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("config", help="show a station's merged configuration")
+    csub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    c = csub.add_parser("show", help="print the merged config (defaults + --config file + --set overrides)")
+    c.add_argument("role", help="aerial | master")
+    c.add_argument("--config", default=None, help="station TOML file")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    c.set_defaults(func=cmd_config_show)
 
     load_plugins(sub)
     return ap

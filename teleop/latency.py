@@ -70,8 +70,8 @@ class LatencyTracker:
             raise ValueError("fit_fraction must be in (0, 1]")
         self._n = window
         self._k_fit = max(4, int(window * fit_fraction))
-        # ring buffers: t1 t2 t3 t4 (t2, t3 on the peer clock), hold
-        self._buf = np.zeros((window, 4), dtype=np.int64)
+        # ring of (t1, t2, t3, t4) samples, t2 and t3 on the peer clock (plain list: cheap appends)
+        self._buf: list[tuple[int, int, int, int]] = [(0, 0, 0, 0)] * window
         self._count = 0
         self._last_peer_seq = -1
         self._last_peer_t_send = 0
@@ -104,7 +104,10 @@ class LatencyTracker:
 
     # --- estimation -------------------------------------------------------------------------------
     def _samples(self) -> np.ndarray:
-        return self._buf[: min(self._count, self._n)]
+        """Samples in arrival order as an (n, 4) int64 array."""
+        n, i = min(self._count, self._n), self._count % self._n
+        ordered = self._buf[i:] + self._buf[:i] if self._count > self._n else self._buf[:n]
+        return np.array(ordered, dtype=np.int64).reshape(-1, 4)
 
     def _fit(self, s: np.ndarray) -> tuple[float, float, int, float, np.ndarray]:
         """(a, b, t_ref, bound, rtt) with theta(t) = a + b (t - t_ref) fitted to the min-RTT subset [ns]."""

@@ -112,20 +112,9 @@ class ZenohLink(_LinkBase):
                       "status": keys.status, "events": keys.events}
         qos = {"twist": QOS_CONTROL, "wrench": QOS_CONTROL, "telemetry": QOS_TELEMETRY,
                "status": QOS_EVENTS, "events": QOS_EVENTS}
-        sess = transport.session
-        self._pubs: dict[str, Any] = {}
-        for s in STREAMS:
-            if s in inbound:
-                continue
-            q = qos[s]
-            import zenoh
-
-            pub = sess.declare_publisher(
-                self._keys[s], priority=q.priority, express=q.express, congestion_control=q.congestion,
-                reliability=zenoh.Reliability.RELIABLE if q.reliable else zenoh.Reliability.BEST_EFFORT,
-            )
-            transport._entities.append(pub)
-            self._pubs[s] = pub
+        self._pubs: dict[str, Any] = {
+            s: transport.raw_publisher(self._keys[s], qos[s]) for s in STREAMS if s not in inbound
+        }
         for s in inbound:
             transport.subscribe(self._keys[s], self._make_callback(s))
         self.peer_role = peer_role

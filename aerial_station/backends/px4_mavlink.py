@@ -119,6 +119,8 @@ class Px4Link:
         self._odom_seen = -1e9
         self._sensor_fault = ""
         self._statustext_rx = -1e9
+        self.imu_gyro_body = np.full(3, np.nan)  # HIGHRES_IMU, FLU [rad/s] (diagnostics)
+        self.imu_acc_body = np.full(3, np.nan)  # HIGHRES_IMU specific force, FLU [m/s^2]
         self._transitions: list[_Transition] = []
         self._ts_pending: int | None = None
         self._offset_ns: int | None = None
@@ -211,6 +213,8 @@ class Px4Link:
         def blocker():
             if not self.status().connected:
                 return "no autopilot heartbeat"
+            if wait_for_stream and not self.snapshot().healthy:
+                return f"state unhealthy: {self.snapshot().fault}"
             if wait_for_stream and not self._stream_ok():
                 return "setpoint stream not yet > 2 Hz for > 1 s"
             return ""
@@ -259,12 +263,20 @@ class Px4Link:
                     return
             time.sleep(0.01)
 
+    @staticmethod
+    def _kind(name: str) -> str:
+        return "mode" if name.startswith("mode") else "arming"
+
     def _add(self, tr: _Transition) -> None:
+        """A new mode request replaces a pending one; arm/disarm likewise."""
         with self._lock:
-            # a new mode request replaces a pending one; arm/disarm likewise
-            kind = tr.name.split()[0]
-            self._transitions = [t for t in self._transitions if t.name.split()[0] != kind]
+            self._transitions = [t for t in self._transitions if self._kind(t.name) != self._kind(tr.name)]
             self._transitions.append(tr)
+
+    def cancel(self, kind: str) -> None:
+        """Drop pending transitions of ``kind`` ("mode" | "arming")."""
+        with self._lock:
+            self._transitions = [t for t in self._transitions if self._kind(t.name) != kind]
 
     def _step_transitions(self, now: float) -> None:
         with self._lock:
@@ -535,9 +547,13 @@ class Px4MavlinkBackend:
         try:
             with self._lock:
                 self._streaming = False
-                self._engaged = False
+                was_engaged, self._engaged = self._engaged, False
+            self.link.cancel("arming")  # a pending arm from engage() must not fire after hold()
             action = self.config.exit_action
-            if action == "hold":
+            in_offboard = self.link.status().main_mode == mp.MAIN_OFFBOARD
+            if not (was_engaged or in_offboard):
+                self.link.cancel("mode")  # never engaged: leave the pilot's mode alone
+            elif action == "hold":
                 self.link.request_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LOITER)
             elif action == "land":
                 self.link.request_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LAND)

@@ -169,3 +169,13 @@ def test_qpsolvers_paths_match_fast_path():
     # a noisy command keeps the saturation filter (and its guard cuts) busy: the same QPs through
     # qpsolvers/DAQP give the same answers (clarabel's interior point is only ~1e-5 accurate there)
     assert compare_paths("daqp", 0.01) > 50
+
+
+def test_reset_from_vehicle_state():
+    from teleop.protocols import VehicleState
+
+    core = AerialCore(V)
+    core.ctrl.nu[:] = 1.0
+    core.reset(VehicleState(p_world=np.array([1.0, 2.0, 3.0]), R_world_body=rot_y(0.2)))
+    assert np.allclose(core.desired.p_d, [1, 2, 3]) and np.allclose(core.desired.R_d, rot_y(0.2))
+    assert np.all(core.ctrl.nu == 0)

@@ -119,3 +119,17 @@ def test_attitude_correction_rotates_back_towards_bound():
     R = exp_so3(np.array([0, 0, np.deg2rad(20)]))
     r = f.solve(np.zeros(6), np.zeros(3), np.zeros(3), R, np.zeros(3), np.zeros(3), np.eye(3))
     assert r.active and r.xi[5] > 0 and abs(r.xi[3]) < 1e-12 and abs(r.xi[4]) < 1e-12
+
+
+def test_scalar_fast_path_equals_vector_closed_form():
+    rng = np.random.default_rng(5)
+    f = InteractionFilter()
+    for _ in range(2000):
+        case = random_case(rng, scale=float(rng.uniform(0.2, 3)))
+        r = f.solve(**case)
+        xa, sa, act = r.xi.copy(), r.slack.copy(), r.active
+        L, U = f.bounds(case["p"], case["v"], case["p_d"])
+        a, beta, _ = attitude_constraint(case["R"], case["R_d"], case["omega"], f.theta_R, f.params.alpha_R)
+        r2 = f._solve_closed_form(case["xi_c"], L, U, a, beta)
+        assert np.allclose(xa, r2.xi, atol=1e-12) and np.allclose(sa, r2.slack, atol=1e-12)
+        assert act == r2.active

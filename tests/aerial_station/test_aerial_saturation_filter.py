@@ -128,7 +128,8 @@ def test_double_integrator_push_keeps_thrust_bounded():
     assert worst <= V.T_max + 1e-3
     assert worst > 0.9 * V.T_max  # it really was pushed to the limit
     # without the filter the same push saturates immediately
-    assert np.linalg.norm(A @ (dt * nominal_jerk(xi_1, np.zeros(6), np.zeros(6), dt, dt)) + b, axis=1).max() > 20
+    jerk_0 = nominal_jerk(xi_1, np.zeros(6), np.zeros(6), dt, dt)
+    assert np.linalg.norm(A @ (dt * jerk_0) + b, axis=1).max() > 20
 
 
 def test_nominal_jerk_is_deadbeat_with_Tc_equal_dt():

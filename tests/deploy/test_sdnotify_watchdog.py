@@ -79,6 +79,7 @@ def test_hung_control_loop_is_killed_within_watchdog_sec():
     assert len(pings) >= 2  # the live loop pinged every WatchdogSec/2
     assert max(b - a for a, b in zip(pings, pings[1:], strict=False)) < WATCHDOG_SEC
     silence = h.watchdog_fired_at - pings[-1]
+    print(f"watchdog fired {silence:.3f} s after the last ping (WatchdogSec={WATCHDOG_SEC})")
     assert WATCHDOG_SEC <= silence <= WATCHDOG_SEC + KILL_TOLERANCE_S, silence
     assert h.fields("STATUS")[-1][1] == "hung"
 

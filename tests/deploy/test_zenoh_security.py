@@ -31,8 +31,8 @@ SETTLE_S = 3.0  # > two connect retries (zenoh retries every 1 s at first)
 def certs(tmp_path_factory) -> dict[str, Path]:
     good = tmp_path_factory.mktemp("certs")
     rogue = tmp_path_factory.mktemp("rogue")
-    subprocess.run(["bash", str(MAKE_CERTS), "-o", str(good), "-s", "aerial=DNS:aerial,IP:127.0.0.1"],
-                   check=True, capture_output=True)
+    subprocess.run(["bash", str(MAKE_CERTS), "-o", str(good), "-s", "aerial=DNS:aerial,IP:127.0.0.1",
+                    "-s", "router=DNS:router,IP:127.0.0.1"], check=True, capture_output=True)
     subprocess.run(["bash", str(MAKE_CERTS), "-o", str(rogue), "-r", "master aerial",
                     "-s", "aerial=DNS:aerial,IP:127.0.0.1"], check=True, capture_output=True)
     return {"good": good, "rogue": rogue}
@@ -197,3 +197,38 @@ def test_oversized_control_payload_is_dropped(certs):
         assert linked(master, 10.0)
         assert deliveries(master, aerial, CMD, payload=b"x" * 4096) == 0
         assert deliveries(master, aerial, CMD, payload=b"x" * 900) == 20
+
+
+@contextmanager
+def routed(certs, master_role: str = "master") -> Iterator[tuple]:
+    """acl_router.json5 on 127.0.0.1 with two mTLS clients: (master-side session, aerial session)."""
+    good = certs["good"]
+    port = free_port()
+    router_conf = load("acl_router.json5", listen__endpoints=[f"tls/127.0.0.1:{port}"],
+                       **tls_paths("listen", good / "ca.crt", good / "router.crt", good / "router.key"))
+
+    def client(name: str, role: str) -> zenoh.Config:
+        return load(name, connect__endpoints=[f"tls/127.0.0.1:{port}"],
+                    **tls_paths("connect", good / "ca.crt", good / f"{role}.crt", good / f"{role}.key"))
+
+    with ExitStack() as stack:
+        router = zenoh.open(router_conf)
+        stack.callback(router.close)
+        aerial = zenoh.open(client("mtls_client_aerial.json5", "aerial"))
+        stack.callback(aerial.close)
+        master = zenoh.open(client("mtls_client_master.json5", master_role))
+        stack.callback(master.close)
+        yield master, aerial
+
+
+def test_router_mtls_acl_delivers_commands_and_feedback(certs):
+    with routed(certs) as (master, aerial):
+        assert deliveries(master, aerial, CMD) == 20
+        assert deliveries(aerial, master, FEEDBACK) == 20
+        assert deliveries(master, aerial, FEEDBACK) == 0  # master may not forge feedback
+        assert deliveries(master, aerial, CMD, payload=b"x" * 4096) == 0  # size limit at the router
+
+
+def test_router_denies_commands_from_a_valid_certificate_of_another_role(certs):
+    with routed(certs, master_role="router") as (intruder, aerial):
+        assert deliveries(intruder, aerial, CMD) == 0

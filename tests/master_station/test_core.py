@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from master_station.arm_model import ArmModel
 from master_station.core import ENGAGED, FAULT, HOMING, IDLE, MasterCore, MasterCoreParams
 from sim_backend.operator import HandParams, HandSegment, OperatorHand
 from teleop.config import from_dict
@@ -36,13 +37,52 @@ def test_feedback_wrench_alone_moves_the_handle_along_it(make_loop):
 
 
 def test_constant_hand_force_reaches_the_admittance_equilibrium(make_loop):
-    """Handle settles at p_0 + f / P_t. Tolerance 8 %: observer bias (damped pseudo-inverse, noise),
-    the small torque leak into e_R, and PD tracking of the IK reference."""
+    """p_d settles at p_0 + f / P_t (eq. 9 with w_ext_hat = f); the handle sits there plus the joint
+    PD's static deflection J K_p^-1 J^T f (gravity is compensated, friction is zero at rest).
+    Tolerances: 5 % on p_d (observer noise and the (lambda / sigma)^2 bias of (J^T)^#), 10 % + 1 mm
+    on the handle (the wrench leak into e_R moves the IK reference a little too)."""
     f = np.array([1.5, -1.0, 2.0])
     loop = _engaged(make_loop, hand=OperatorHand.constant_wrench(f))
     loop.run(3.0)
-    np.testing.assert_allclose(loop.handle_offset(), f / P_T, atol=0.08 * np.linalg.norm(f) / P_T)
+    a = loop.core.admittance
+    np.testing.assert_allclose(a.p_d - a.p0, f / P_T, atol=0.05 * np.linalg.norm(f) / P_T)
     np.testing.assert_allclose(loop.out.w_ext_hat[:3], f, atol=0.2)
+    kin = ArmModel()
+    kin.update_kinematics(loop.sim.q)
+    kp = np.array(loop.core.params.joint.kp)
+    deflection = kin.J[:3] @ ((kin.J.T @ np.r_[f, 0.0, 0.0, 0.0]) / kp)
+    expected = f / P_T + deflection
+    assert np.linalg.norm(deflection) > 0.1 * np.linalg.norm(f / P_T)  # the series spring is real
+    np.testing.assert_allclose(loop.handle_offset(), expected, atol=0.1 * np.linalg.norm(expected) + 1e-3)
+
+
+@pytest.mark.parametrize("k_hand", [1000.0, 10000.0])
+def test_stays_stable_under_a_stiff_grasp(make_loop, k_hand):
+    """A stiff operator grasp moving the handle 5 cm: the loop settles (no limit cycle)."""
+    hand = OperatorHand(
+        HandParams(
+            stiffness_t=k_hand,
+            damping_t=0.8 * np.sqrt(k_hand),
+            stiffness_r=k_hand / 500.0,
+            damping_r=k_hand / 20000.0,
+            segments=(
+                HandSegment(kind="hold", duration=0.3),
+                HandSegment(
+                    kind="move", offset=(0.05, 0.02, -0.02), rot_offset=(0.2, 0.0, 0.2), move_time=0.5
+                ),
+            ),
+        )
+    )
+    loop = _engaged(make_loop, hand=hand)
+    peak = [0.0]
+
+    def record(lp):
+        if lp.sim.t > 1.8:
+            peak[0] = max(peak[0], float(np.linalg.norm(lp.sim.dq)))
+
+    loop.run(2.2, record=record)
+    assert peak[0] < 0.5  # noise-level jitter only; the unstable variant cycles at > 10 rad/s
+    assert loop.sim.clip_count == 0
 
 
 def test_hand_push_beyond_deadband_commands_the_twist_with_slope_k_m(make_loop):
@@ -134,3 +174,13 @@ def test_bad_mode_request_is_flagged_not_raised():
     assert out.mode_rejected and out.mode == "position"
     out = core.step(js, mode="full")
     assert not out.mode_rejected and out.mode == "full"
+
+
+def test_default_toml_equals_the_dataclass_defaults():
+    from master_station.core import DEFAULT_TOML
+
+    assert MasterCoreParams.load(DEFAULT_TOML) == MasterCoreParams()
+    p = MasterCoreParams.load(
+        DEFAULT_TOML, ["command.mode=full", "admittance.stiffness_t=[60.0, 60.0, 60.0]"]
+    )
+    assert p.command.mode == "full" and p.admittance.stiffness_t == (60.0, 60.0, 60.0)

@@ -1,4 +1,4 @@
-"""Refusals and faults: OFFBOARD without a stream, arming refused, heartbeat loss, garbage, non-finite state."""
+"""Refusals and faults: OFFBOARD without a stream, arming refused, heartbeat loss, junk, non-finite state."""
 
 from __future__ import annotations
 
@@ -157,10 +157,8 @@ def test_garbage_datagrams_are_ignored_and_counted(emulator, backend, monitor):
         junk.sendto(p, ("127.0.0.1", port))
         junk.sendto(p, be_addr)
     junk.close()
-    seen_errors = []
-    sys_status = mon.wait("SYS_STATUS", lambda m: seen_errors.append(m.errors_comm) or m.errors_comm >= len(payloads) - 3, timeout=5)
-    print(seen_errors)
-    assert sys_status is not None  # the emulator counted (nearly) every junk datagram
+    sys_status = mon.wait("SYS_STATUS", lambda m: m.errors_comm >= len(payloads), timeout=5)
+    assert sys_status is not None and sys_status.errors_comm == len(payloads)  # every junk datagram
     assert wait_until(lambda: be.status().bad_datagrams >= 20, 3)
     time.sleep(0.3)
     assert be.read_state().healthy and be.status().connected  # both sides ignored the junk

@@ -65,7 +65,8 @@ def test_profile_loads_from_toml(tmp_path):
         '[[segments]]\nkind = "release"\n'
     )
     pr = from_dict(HandParams, load_toml(path))
-    hand = OperatorHand(pr)
+    hand = OperatorHand.from_toml(path)
+    assert hand.params == pr
     assert [s.kind for s in pr.segments] == ["hold", "move", "release"]
     assert hand.segment(1.5)[0].kind == "move" and hand.segment(1.5)[1] == pytest.approx(0.5)
     assert hand.segment(10.0)[0].kind == "release"

@@ -12,6 +12,7 @@ from aerial_station.vehicle import VehicleParams
 from sim_backend import SCENARIO_DIR, VehicleSim, VehicleSimConfig, World, WorldConfig, load_world_config
 from sim_backend.disturbance import Gusts, ManualPull
 from sim_backend.world_config import BoxConfig, CartConfig, GustConfig, HookConfig, PlugConfig, PullConfig
+from teleop.lie import exp_so3
 
 VEH = VehicleParams()
 I3 = np.eye(3)
@@ -145,15 +146,47 @@ def test_required_scenarios_exist():
 
 
 def test_pick_scenario_needs_a_steep_pitch():
-    """Flat, the rotor guards hit the obstacles with the tip on the handle; at 60 deg nothing touches."""
+    """Tip on the handle: flat or shallow, the rotor guards hit the obstacles; from ~45 deg nothing does."""
     from teleop.lie import rot_y
 
     cfg = load_world_config(SCENARIO_DIR / "pick_and_place.toml")
     handle = np.array(cfg.box.center_world) + [0.0, 0.0, 0.5 * cfg.box.size[2] + cfg.box.handle_height]
     touching = {}
-    for deg in (0.0, 30.0, 60.0, 90.0):
+    for deg in (0.0, 30.0, 38.0, 50.0, 60.0, 90.0):
         world = World(cfg, VEH)
         R = rot_y(np.radians(deg))
         world.update(0.0, 1e-3, handle - R @ np.array(VEH.tool_tip_body), R, Z3, Z3)
         touching[deg] = world.state().in_contact
-    assert touching == {0.0: True, 30.0: True, 60.0: False, 90.0: False}
+    assert touching == {0.0: True, 30.0: True, 38.0: True, 50.0: False, 60.0: False, 90.0: False}
+
+
+def test_hook_engages_without_a_snap_and_slips_above_its_max_force():
+    hook = HookConfig(capture_radius=0.04, stiffness=1000.0, damping=0.0, max_force=10.0)
+    plug = PlugConfig(handle_world=(1.43, 0.0, 1.0), break_force=50.0)
+    world = World(WorldConfig(hook=hook, plug=plug), VEH)
+    p = np.array([1.0, 0.0, 1.0])  # tip 3 cm short of the handle: captured
+    world.update(0.0, 1e-3, p, I3, Z3, Z3)
+    assert world.state().hooked == "plug"
+    world.update(1e-3, 1e-3, p, I3, Z3, Z3)
+    assert np.linalg.norm(world.state().hook_force_world) < 1e-9
+    world.update(2e-3, 1e-3, p - [0.009, 0.0, 0.0], I3, Z3, Z3)  # 9 N < 10 N: still hooked
+    assert world.state().hook_force_world == pytest.approx([9.0, 0.0, 0.0])
+    world.update(3e-3, 1e-3, p - [0.011, 0.0, 0.0], I3, Z3, Z3)  # 11 N: slips off
+    st = world.state()
+    assert st.hooked == "" and not st.hook_force_world.any() and not st.plug_detached
+
+
+def test_broad_phase_never_misses_a_contact():
+    cfg = load_world_config(SCENARIO_DIR / "pick_and_place.toml")
+    rng = np.random.default_rng(2)
+    hits = 0
+    for _ in range(300):
+        world = World(cfg, VEH)
+        p = rng.uniform([1.0, -0.8, -0.2], [3.0, 0.8, 1.2])
+        R = exp_so3(rng.normal(size=3))
+        world.update(0.0, 1e-3, p, R, Z3, Z3)
+        P = p + world.r_body @ R.T
+        brute = world.surfaces.forces(P, np.zeros_like(P), world.radii, np.zeros_like(P))
+        assert world.state().in_contact == brute
+        hits += brute
+    assert 30 < hits < 270  # both cases exercised

@@ -98,3 +98,13 @@ def test_endpoint_in_use_and_bad_role_are_clear_errors():
             Transport(ZenohConfig(listen=(ep,)), "t2")
     with pytest.raises(ValueError, match="role"):
         Transport(ZenohConfig(), "t2", "bad/role")
+
+
+def test_zenoh_config_loads_through_the_typed_config_loader():
+    from teleop.config import ConfigError, from_dict
+
+    cfg = from_dict(ZenohConfig, {"mode": "client", "connect": ["tcp/10.0.0.1:7447"], "lease_s": 1})
+    assert cfg.connect == ("tcp/10.0.0.1:7447",) and cfg.lease_s == 1.0
+    for bad in ({"mode": "x"}, {"lease_s": -1.0}, {"connect": "tcp/x"}, {"leese_s": 1.0}):
+        with pytest.raises(ConfigError):
+            from_dict(ZenohConfig, bad)

@@ -34,3 +34,15 @@ def udp_ping(net: Network, dest: str, *, src: str = "a", count: int = 100, inter
     args = [*PROBE, "ping", "--host", dest, "--port", str(port), "--count", str(count),
             "--interval", str(interval), "--size", str(size), "--wait", str(wait)]
     return json.loads(getattr(net, src).run(args).stdout)
+
+
+# Scheduling on a shared 2-core machine can only make packets later, never earlier: the lower bound
+# is tight (the configured delay is a floor), the upper bound leaves room for wake-up latency in the
+# four processes on the path (forwarder both ways, echo, ping). Idle-machine overhead: ~1-2 ms.
+EARLY_TOL_MS = 2.0
+LATE_TOL_MS = 8.0
+
+
+def assert_mean_rtt(rtt_ms: list[float], expected_ms: float, late_tol_ms: float = LATE_TOL_MS) -> None:
+    mean = sum(rtt_ms) / len(rtt_ms)
+    assert -EARLY_TOL_MS < mean - expected_ms < late_tol_ms, f"mean RTT {mean:.2f} ms, expected {expected_ms}"

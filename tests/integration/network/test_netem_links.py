@@ -2,8 +2,9 @@
 
 Tolerances: the userspace forwarder and the probe are Python processes on a shared 2-core machine; on
 an idle machine they add ~1-2 ms to a round trip (measured: 20+-5 ms each way -> mean RTT 41.9 ms).
-Means are checked to +-4 ms of the request, minima against the hard floor (no packet can arrive
-before its configured delay), loss counts against 4-sigma binomial bounds.
+Means are checked to -2/+8 ms of the request (scheduling only adds latency; see conftest), minima
+against the hard floor (no packet can arrive before its configured delay), loss counts against
+4-sigma binomial bounds.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import statistics
 import subprocess
 
 import pytest
-from conftest import start_echo, udp_ping
+from conftest import assert_mean_rtt, start_echo, udp_ping
 
 from teleop.netem import NetnsError, three_hosts, two_hosts
 from teleop.netem.netns import list_ns, pids_in
@@ -31,7 +32,7 @@ def test_delay_with_jitter_matches_the_request():
         r = udp_ping(net, net.b.addr, count=200, interval=0.01)
     rtt = r["rtt_ms"]
     assert r["received"] == 200
-    assert abs(statistics.mean(rtt) - 40.0) < 4.0, statistics.mean(rtt)
+    assert_mean_rtt(rtt, 40.0)
     assert min(rtt) >= 30.0 - 0.5  # 2 x (20 - 5) ms: nothing beats the configured minimum
     # sum of two uniform +-5 ms delays has std 5*sqrt(2/3) = 4.1 ms; scheduling noise only widens it
     assert 2.5 < statistics.pstdev(rtt) < 8.0
@@ -60,7 +61,7 @@ def test_cut_delivers_nothing_and_restore_resumes():
         restored = udp_ping(net, net.b.addr, count=50)
     assert cut["received"] == 0
     assert restored["received"] == 50
-    assert abs(statistics.mean(restored["rtt_ms"]) - 10.0) < 4.0  # the pre-cut delay is back
+    assert_mean_rtt(restored["rtt_ms"], 10.0)  # the pre-cut delay is back
 
 
 def test_impairment_changes_at_run_time():
@@ -69,8 +70,8 @@ def test_impairment_changes_at_run_time():
         before = udp_ping(net, net.b.addr, count=30)
         net.set(delay_ms=50)
         after = udp_ping(net, net.b.addr, count=30)
-    assert abs(statistics.mean(before["rtt_ms"]) - 10.0) < 4.0
-    assert abs(statistics.mean(after["rtt_ms"]) - 100.0) < 4.0
+    assert_mean_rtt(before["rtt_ms"], 10.0)
+    assert_mean_rtt(after["rtt_ms"], 100.0)
     assert min(after["rtt_ms"]) >= 100.0 - 0.5
 
 
@@ -107,8 +108,8 @@ def test_three_hosts_route_through_r_over_two_impaired_links():
         cut_b = udp_ping(net, net.b.addr, count=20, wait=0.3)
         still_r = udp_ping(net, net.r.addrs[0], count=20)
     assert net.b.addr == "10.231.2.1" and net.r.addrs == ["10.231.1.2", "10.231.2.2"]
-    assert abs(statistics.mean(to_r["rtt_ms"]) - 20.0) < 4.0
-    assert abs(statistics.mean(to_b["rtt_ms"]) - 40.0) < 5.0  # two links each way
+    assert_mean_rtt(to_r["rtt_ms"], 20.0)
+    assert_mean_rtt(to_b["rtt_ms"], 40.0)  # two links each way
     assert cut_b["received"] == 0 and still_r["received"] == 20
 
 
@@ -132,3 +133,29 @@ def test_run_reports_failures_clearly():
             net.a.run(["sh", "-c", "exit 3"])
         with pytest.raises(KeyError, match="no link"):
             net.cut(link="xy")
+
+
+def test_auto_backend_falls_back_to_userspace_without_netem():
+    from teleop.netem import netem_available
+
+    with two_hosts() as net:
+        assert net.backend == ("netem" if netem_available() else "userspace")
+    with two_hosts(backend="userspace") as net:
+        assert net.backend == "userspace"
+    with pytest.raises(ValueError, match="unknown link backend"):
+        with two_hosts(backend="dummynet"):
+            pass
+
+
+def test_namespaces_left_by_a_dead_run_are_removed():
+    from teleop.netem.netns import cleanup_stale, create_ns
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    name = f"otl-{dead.pid}-deadbeef-a"
+    create_ns(name)
+    try:
+        assert name in cleanup_stale()
+        assert name not in list_ns()
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True)

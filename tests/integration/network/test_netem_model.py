@@ -70,3 +70,12 @@ def test_round_trip_through_dict_and_unknown_fields_rejected():
     assert Impairment.from_dict(imp.to_dict()) == imp
     with pytest.raises(ValueError, match="unknown impairment fields"):
         Impairment.from_dict({"delay": 5})
+
+
+def test_netem_arguments_mirror_the_model():
+    from teleop.netem.links import netem_args
+
+    args = netem_args(Impairment(delay_ms=20, jitter_ms=5, loss=0.01, reorder=0.1, rate_kbit=500, limit=50))
+    assert args == ["limit", "50", "delay", "20ms", "5ms", "loss", "1.000000%", "reorder", "10.000000%",
+                    "rate", "500kbit"]
+    assert "100.000000%" in netem_args(Impairment(cut=True))

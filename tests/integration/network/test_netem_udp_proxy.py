@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import math
 import socket
-import statistics
 import subprocess
 import sys
 
 import pytest
+from conftest import assert_mean_rtt
 
 from teleop.netem import Impairment, UdpImpairProxy
 
@@ -43,7 +43,7 @@ def test_proxy_delay_and_jitter(echo_port):
     with UdpImpairProxy(("127.0.0.1", echo_port), Impairment(delay_ms=20, jitter_ms=5, seed=1)) as proxy:
         r = ping(proxy.port, count=150, interval=0.01)
     assert r["received"] == 150
-    assert abs(statistics.mean(r["rtt_ms"]) - 40.0) < 4.0
+    assert_mean_rtt(r["rtt_ms"], 40.0)
     assert min(r["rtt_ms"]) >= 30.0 - 0.5
 
 
@@ -60,4 +60,4 @@ def test_proxy_loss_cut_and_restore(echo_port):
     assert abs(lossy["received"] - n * (1 - p)) < 4 * math.sqrt(n * p * (1 - p))
     assert cut["received"] == 0
     assert restored["received"] == 30
-    assert abs(statistics.mean(restored["rtt_ms"]) - 10.0) < 4.0
+    assert_mean_rtt(restored["rtt_ms"], 10.0)

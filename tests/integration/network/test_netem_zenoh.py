@@ -40,7 +40,7 @@ def test_zenoh_rtt_is_twice_the_injected_one_way_delay():
     print(f"zenoh tcp, 20 ms one-way: median RTT {statistics.median(rtt):.1f} ms, min {min(rtt):.1f} ms")
     assert r["received"] == 200
     assert min(rtt) >= 40.0 - 0.5
-    assert abs(statistics.median(rtt) - 40.0) < 5.0
+    assert -2.0 < statistics.median(rtt) - 40.0 < 8.0  # scheduling only adds latency (see conftest)
 
 
 def test_tcp_vs_udp_endpoints_at_one_percent_loss():
@@ -59,4 +59,5 @@ def test_tcp_vs_udp_endpoints_at_one_percent_loss():
     assert tcp["received"] == tcp["sent"]  # TCP retransmits every loss
     assert 0.9 * udp["sent"] <= udp["received"] < udp["sent"]  # ~2% of round trips lost (1% each way)
     assert _p99(tcp["rtt_ms"]) > _p99(udp["rtt_ms"])  # retransmission + head-of-line blocking
-    assert max(udp["rtt_ms"]) < 2 * (20 + 5) + 15  # UDP never waits for a retransmission
+    # UDP never waits for a retransmission (which would add >= one 40 ms RTT); 30 ms scheduling margin
+    assert max(udp["rtt_ms"]) < 2 * (20 + 5) + 30

@@ -1,0 +1,137 @@
+"""Backend unit facts (no autopilot) plus signing and the actuator_controls path against the emulator."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import pytest
+
+from aerial_station.backends.px4_config import Px4Config, load_signing_key
+from aerial_station.backends.px4_mavlink import Px4MavlinkBackend
+from aerial_station.backends.tilt_actuator import LoopbackTiltActuator, NullTiltActuator, TiltActuator
+from sim_backend import px4_emulator
+from teleop.config import ConfigError, from_dict
+from teleop.protocols import ActuatorCommand, VehicleBackend
+
+from .conftest import Proc, free_udp_port
+from .test_px4_flight import hovering, wait_for
+
+HOVER = ActuatorCommand(np.full(6, 3.2 * 9.81 / 6), np.zeros(6))
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def offline_backend(**kw) -> Px4MavlinkBackend:
+    return Px4MavlinkBackend(Px4Config(url=f"udpout:127.0.0.1:{free_udp_port()}"), **kw)
+
+
+def test_protocol_and_config():
+    be = offline_backend()
+    try:
+        assert isinstance(be, VehicleBackend)
+        st = be.read_state()
+        assert not st.healthy and st.fault == "no autopilot heartbeat yet"
+    finally:
+        be.close()
+    cfg = from_dict(Px4Config, {"url": "udpin:0.0.0.0:14540", "setpoint_interface": "actuator_controls",
+                                "streams": {"odometry_hz": 100.0}})
+    assert cfg.streams.odometry_hz == 100.0
+    with pytest.raises(ConfigError):
+        from_dict(Px4Config, {"setpoint_interface": "rates"})
+    with pytest.raises(ConfigError):
+        from_dict(Px4Config, {"stream_min_duration": 0.5})  # must exceed PX4's 1 s
+
+
+def test_stream_rule_needs_more_than_one_second_above_the_rate():
+    clk = FakeClock()
+    be = offline_backend(clock=clk)
+    try:
+        for _ in range(20):  # 20 Hz for 1.0 s
+            clk.t += 0.05
+            be.write_command(HOVER)
+        assert not be.stream_ok()
+        for _ in range(6):  # now 1.3 s
+            clk.t += 0.05
+            be.write_command(HOVER)
+        assert be.stream_ok()
+        clk.t += 0.5  # stopped streaming
+        assert not be.stream_ok()
+        be.write_command(HOVER)  # a gap of 0.5 s > 1/5 Hz restarts the count
+        assert not be.stream_ok()
+        be.hold()  # after hold() setpoints are dropped until engage()
+        for _ in range(40):
+            clk.t += 0.05
+            be.write_command(HOVER)
+        assert not be.stream_ok()
+    finally:
+        be.close()
+
+
+def test_stop_path_never_raises_even_when_the_link_is_broken():
+    be = offline_backend()
+    be.link.conn.close()  # sabotage
+    be.hold()
+    be.close()
+    be.close()
+
+
+def test_tilt_actuators():
+    assert isinstance(NullTiltActuator(), TiltActuator) and isinstance(LoopbackTiltActuator(), TiltActuator)
+    assert np.all(np.isnan(NullTiltActuator().read()))
+    lb = LoopbackTiltActuator(limit=1.0)
+    lb.write(np.array([0.5, 2.0, -3.0, 0.0, 0.1, np.nan]))  # NaN: whole command rejected
+    assert np.allclose(lb.read(), 0.0)
+    lb.write(np.array([0.5, 2.0, -3.0, 0.0, 0.1, 0.2]))
+    assert np.allclose(lb.read(), [0.5, 1.0, -1.0, 0.0, 0.1, 0.2])
+    be = offline_backend(tilt=lb)
+    try:
+        be.write_command(ActuatorCommand(np.ones(6), np.full(6, 0.3)))
+        assert np.allclose(be.read_state().tilt, 0.3) and lb.writes == 2
+    finally:
+        be.close()
+
+
+def test_register_adds_the_subcommand():
+    ap = argparse.ArgumentParser()
+    px4_emulator.register(ap.add_subparsers(dest="cmd"))
+    a = ap.parse_args(["px4-emulator", "--port", "14999", "--com-of-loss-t", "0.5"])
+    cfg = px4_emulator._args_to_config(a)
+    assert cfg.port == 14999 and cfg.com_of_loss_t == 0.5 and callable(a.func)
+
+
+@pytest.mark.integration
+def test_signing_key_required_when_configured(emulator, tmp_path):
+    key = tmp_path / "key.hex"
+    key.write_text("00112233445566778899aabbccddeeff" * 2)
+    assert len(load_signing_key(str(key))) == 32
+    _, port = emulator("--signing-key-file", str(key))
+    signed = Px4MavlinkBackend(Px4Config(url=f"udpout:127.0.0.1:{port}", signing_key_file=str(key)))
+    unsigned = Px4MavlinkBackend(Px4Config(url=f"udpout:127.0.0.1:{port}"))
+    try:
+        assert wait_for(lambda: signed.read_state().healthy, 10)
+        time.sleep(1.5)
+        assert not unsigned.status().connected  # its unsigned packets are rejected: never a peer
+    finally:
+        signed.close()
+        unsigned.close()
+
+
+@pytest.mark.integration
+def test_actuator_controls_interface_hovers(emulator, tmp_path):
+    emu, port = emulator()
+    run = Proc(["tests/px4/backend_runner.py", "--url", f"udpout:127.0.0.1:{port}", "--interface",
+                "actuator_controls", "--disengage-after", "5", "--duration", "9"], tmp_path / "runner.log")
+    try:
+        assert wait_for(lambda: hovering(run, 1.0), 25, run), run.text()[-3000:]
+        run.p.wait(20)
+    finally:
+        run.stop()
+    assert "mode AUTO.LOITER (commanded)" in emu.text()

@@ -1,0 +1,136 @@
+"""Station fail-safes under the deterministic lockstep runner (DESIGN.md section 6).
+
+Each test states a safety fact: when the command goes stale the aerial station holds within one period
+after the 100 ms timeout and never resumes by itself; stale feedback ramps to zero on the master;
+a faulted backend gives FAULT with finite, limited actuator commands; replayed or malformed commands
+are rejected and counted without disturbing the loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas import TwistCommand, encode
+from schemas.messages import Stamp
+from sim_backend.lockstep import build_lockstep
+
+E_P_MAX = 0.025  # paper V.A
+T_MAX = 10.0
+
+
+@pytest.fixture(scope="module")
+def engaged_run():
+    """push_short up to the moment the tool presses on the wall (t = 5 s)."""
+    ls = build_lockstep("push_and_slide", "push_short")
+    ls.run(5.0)
+    assert ls.aerial.state == "ENGAGED"
+    return ls
+
+
+def _aerial(ls, key):
+    return ls.log.t("aerial/signals"), ls.log.array("aerial/signals", key)
+
+
+def test_engaged_push_reaches_the_wall_with_feedback_against_it(engaged_run):
+    ls = engaged_run
+    tip_x = ls.sim.truth().p_world[0] + 0.40
+    assert tip_x > 0.97  # wall at x = 1.0
+    fb = ls.aerial.last_out.feedback_world
+    assert fb[0] < -0.2  # blocked while commanding +x -> feedback -x (paper IV.D)
+
+
+def test_stale_command_holds_within_one_period_and_keeps_pose():
+    ls = build_lockstep("push_and_slide", "push_short")
+    ls.run(4.0)  # engaged, flying towards the wall
+    assert ls.aerial.state == "ENGAGED"
+    ls.net.set(loss=1.0)  # every datagram lost; the master is still alive (liveliness unaffected)
+    t_cut = ls.t
+    ls.run(2.0)
+    last_rx = ls.aerial.inbox.peek().t_recv_ns * 1e-9  # newest command that arrived before the cut
+    hold = [(t, s, c) for t, s, c in ls.aerial.transitions if s == "HOLD"]
+    assert hold, ls.aerial.transitions
+    t_hold = hold[0][0] * 1e-9
+    assert hold[0][2] == "cmd.stale"
+    period = 1.0 / 200
+    assert last_rx + 0.1 < t_hold <= last_rx + 0.1 + period + 1e-9
+    assert t_hold - t_cut <= 0.1 + 2 * period
+    # while holding: position error within 2 e_p^M of the held desired pose, thrust within T_max
+    t, p = _aerial(ls, "p_world")
+    _, p_d = _aerial(ls, "p_d_world")
+    _, thrust = _aerial(ls, "thrust")
+    after = t > t_hold + 0.5
+    assert np.all(np.abs(p[after] - p_d[after]) <= 2 * E_P_MAX)
+    assert thrust.max() <= T_MAX
+
+
+def test_after_hold_the_station_does_not_resume_until_reengaged():
+    ls = build_lockstep("push_and_slide", "push_short")
+    ls.run(4.0)
+    ls.net.set(loss=1.0)
+    ls.run(0.5)
+    assert ls.aerial.state == "HOLD"
+    ls.net.set(loss=0.0)  # link back, master still engaged: must stay in HOLD
+    ls.run(1.0)
+    assert ls.aerial.state == "HOLD"
+    assert ls.master.out.state == "engaged"
+    ls.run(3.0)  # the script disengages at 7.5 s: HOLD -> IDLE (acknowledged), never ENGAGED
+    states = [s for _, s, _ in ls.aerial.transitions]
+    assert states[-1] == "IDLE"
+    assert states.count("ENGAGED") == 1
+
+
+def test_stale_feedback_ramps_to_zero_on_the_master(engaged_run):
+    ls = build_lockstep("push_and_slide", "push_short")
+    ls.run(5.0)
+    fb_live = np.linalg.norm(ls.master.out.w_feedback[:3])
+    assert fb_live > 0.2  # the wall push is felt
+    ls.aerial.link.close()  # aerial goes silent and its liveliness disappears
+    t_lost = ls.t
+    ramp_end = t_lost + ls.master.core.params.feedback.timeout + ls.master.core.params.feedback.ramp_time
+    ls.run(0.5)
+    t = ls.log.t("master/signals")
+    w = ls.log.array("master/signals", "w_feedback")
+    norms = np.linalg.norm(w[:, :3], axis=1)
+    after = t >= ramp_end + 0.005
+    assert after.any()
+    assert np.all(norms[after] == 0.0)
+    before = (t > t_lost) & (t < ramp_end)
+    assert np.all(np.diff(norms[before]) <= 1e-9 + 0.05 * fb_live)  # decays, never grows back
+
+
+def test_nan_backend_state_faults_with_finite_limited_commands():
+    ls = build_lockstep("push_and_slide", "push_short")
+    ls.run(3.0)
+    ls.sim.inject_fault("nan_state")
+    ls.run(0.5)
+    assert ls.aerial.state == "FAULT"
+    assert any(c == "backend.fault" for _, s, c in ls.aerial.transitions)
+    cmd = ls.sim.actuators  # what actually reached the rotors
+    assert np.all(np.isfinite(cmd.thrust)) and np.all(np.isfinite(cmd.tilt))
+    assert np.all(cmd.thrust <= T_MAX) and np.all(cmd.thrust >= 0.0)
+    ls.sim.clear_fault()
+    ls.run(2.0)  # healthy for > fault_clear_s and the operator still holds engage: no auto-resume
+    assert ls.aerial.state in ("FAULT", "IDLE")
+    assert ls.aerial.state != "ENGAGED"
+
+
+def test_replayed_and_malformed_commands_are_rejected_and_counted():
+    ls = build_lockstep("push_and_slide", "push_short")
+    ls.run(3.0)
+    box = ls.aerial.inbox
+    before = (box.stats.duplicates, box.stats.out_of_order, box.stats.decode_errors)
+    newest = box.peek().msg
+    t_ns = ls.k * 1_000_000
+    box.push(encode(newest, newest.stamp), t_ns)  # duplicate
+    old = TwistCommand(engaged=True, mode="position", xi_world=(5.0, 0, 0, 0, 0, 0))
+    box.push(encode(old, Stamp(seq=1, t_send_ns=0)), t_ns)  # replayed old seq with a wild command
+    box.push(b"\x93\x01\x02", t_ns)  # garbage
+    box.push(encode(newest, newest.stamp)[:-3], t_ns)  # truncated
+    assert box.stats.duplicates == before[0] + 1
+    assert box.stats.out_of_order == before[1] + 1
+    assert box.stats.decode_errors == before[2] + 2
+    ls.run(0.5)
+    assert ls.aerial.state == "ENGAGED"
+    _, xi = _aerial(ls, "xi_c")
+    assert np.abs(xi[-100:, 0]).max() < 1.0  # the replayed 5 m/s command never reached the core
