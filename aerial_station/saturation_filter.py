@@ -27,6 +27,7 @@ i.e. keep the current desired acceleration); it is always finite and nothing rai
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 
@@ -178,7 +179,37 @@ class SaturationFilter:
             m += 1
         return m
 
+    def _nominal_is_safe(self, jerk_nom, A, T, T_max) -> bool:
+        """Scalar check that jerk_nom satisfies eq. (27) and the discrete guard for every rotor (then it is
+        the exact minimiser and no QP is needed). Same inequalities as the QP rows, fewer NumPy calls."""
+        p = self.params
+        Aj = (A.reshape(2 * self.n, 6) @ jerk_nom).tolist()
+        Tl = T.ravel().tolist()
+        Tm2 = np.broadcast_to(np.square(T_max), (self.n,)).tolist()
+        a_T, g_T, hf, dt = p.alpha_T, p.gamma_T, p.h_floor, p.dt
+        k = min(a_T * dt, 1.0)
+        for i in range(self.n):
+            tc, ts, ac, as_ = Tl[2 * i], Tl[2 * i + 1], Aj[2 * i], Aj[2 * i + 1]
+            TT = tc * tc + ts * ts
+            h_raw = Tm2[i] - TT
+            h = h_raw if h_raw > hf else hf
+            if 2.0 * (tc * ac + ts * as_) > a_T * h - g_T / h:
+                return False
+            if p.guard_cuts:
+                nc, ns = tc + dt * ac, ts + dt * as_
+                nn, r2 = nc * nc + ns * ns, TT + k * h_raw
+                if nn > r2:
+                    r = math.sqrt(max(r2, 0.0))
+                    if math.sqrt(nn) - r > 1e-9 * (1.0 + r):
+                        return False
+        return True
+
     def solve(self, jerk_nom, A, T, T_max, jerk_fallback=None) -> SaturationResult:
+        r = self.result
+        if self.params.solver == "fast" and self._nominal_is_safe(jerk_nom, A, T, T_max):
+            self.jerk[:] = jerk_nom
+            r.active, r.feasible, r.status, r.guard_violation, r.n_constraints = False, True, "ok", 0.0, self.n
+            return r
         self.constraints(A, T, T_max)
         p, r = self.params, self.result
         r.status = "ok"

@@ -8,7 +8,8 @@ State machine (DESIGN.md section 6):
     ENGAGED  xi_c from the latest command (each engage re-anchors the desired pose at the measured pose).
              -> IDLE when the operator disengages; -> HOLD when the command is older than
                 ``command_timeout_s`` or the master's liveliness token disappears.
-    HOLD     xi_c = 0: hold the pose measured when the hold began (controller integrals kept). -> IDLE only after a fresh *disengaged* command
+    HOLD     xi_c = 0: hold the pose measured when the hold began (controller integrals kept).
+             -> IDLE only after a fresh *disengaged* command
              (the operator acknowledges), never straight back to ENGAGED.
     FAULT    backend unhealthy or non-finite state: the backend's own hold/failsafe, no engage.
              -> IDLE after ``fault_clear_s`` of healthy state with no engaged command.

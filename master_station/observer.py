@@ -9,6 +9,8 @@ y_k = (p_k - p_{k-1}) / dt - (tau + C^T dq - g + tau_f)_k  (a one-step estimate 
 This is unconditionally stable for any K_E dt (the forward-Euler version of eq. 8 diverges for
 K_E dt > 2) and telescopes to eq. 8 as dt -> 0. The momentum difference, not the measured
 acceleration, is what enters, so no dq differentiation noise is amplified beyond one step.
+dt is the measured time between samples when the caller passes it (a jittery real-time loop),
+else the nominal period.
 
 Nominal joint friction tau_f = -b dq - f_c tanh(dq / eps) is added to the model torque (paper eq. 8
 has none): without it, the sim's (and the real arm's) friction shows up as a phantom operator
@@ -58,6 +60,7 @@ class MomentumObserver:
         self.model, self.params, self.dt = model, params, float(dt)
         self._k_e = np.asarray(params.k_e, dtype=float)
         self.a = np.exp(-self._k_e * self.dt)  # exp(-K_E dt)
+        self._1ma = 1.0 - self.a
         self._dt_a = self.dt  # the dt that self.a was computed for
         self.b = np.asarray(params.friction_viscous, dtype=float)
         self.fc = np.asarray(params.friction_coulomb, dtype=float)
@@ -86,6 +89,7 @@ class MomentumObserver:
             dt = self.dt
         elif abs(dt - self._dt_a) > 1e-9:
             self.a = np.exp(-self._k_e * dt)
+            self._1ma = 1.0 - self.a
             self._dt_a = dt
         np.dot(m.M, dq, out=self._p)  # p = M(q) dq
         if not self._started:
@@ -100,7 +104,8 @@ class MomentumObserver:
         y += m.g
         y += self.b * dq + self.fc * np.tanh(dq / self.params.friction_eps)  # - tau_f (nominal friction)
         self.r *= self.a
-        self.r += (1.0 - self.a) * y
+        y *= self._1ma
+        self.r += y
         self._p_prev[:] = self._p
         J = m.J
         np.dot(J, J.T, out=self._A)

@@ -543,9 +543,13 @@ class Px4MavlinkBackend:
             self._send_actuator_controls(thrust, tilt, now)
 
     def hold(self) -> None:
-        """Stop streaming and apply ``exit_action`` (the vehicle's own safe state). Never raises."""
+        """Stop streaming and apply ``exit_action`` (the vehicle's own safe state). Never raises.
+
+        Idempotent: the station may call it every cycle while in FAULT; only the first call acts."""
         try:
             with self._lock:
+                if not self._streaming and not self._engaged:
+                    return
                 self._streaming = False
                 was_engaged, self._engaged = self._engaged, False
             self.link.cancel("arming")  # a pending arm from engage() must not fire after hold()
@@ -661,3 +665,10 @@ class Px4MavlinkBackend:
             usec, c.rotor_group, c.target_system, c.target_component, rot))
         self.link.send(mav.MAVLink_set_actuator_control_target_message(
             usec, c.tilt_group, c.target_system, c.target_component, til))
+
+
+def make_vehicle_backend(vehicle: VehicleParams, options: dict) -> Px4MavlinkBackend:
+    """Entry point ``omniteleop.backends: px4`` for ``teleop-aerial --backend px4`` (options: ``[px4]``)."""
+    from teleop.config import from_dict
+
+    return Px4MavlinkBackend(from_dict(Px4Config, options or {}, prefix="px4"), vehicle)

@@ -54,12 +54,15 @@ def test_guarded_filter_kkt_and_discrete_bound():
         r = f.solve(jerk_nom, A, T, V.T_max)
         assert r.feasible
         m = r.n_constraints
+        f.constraints(A, T, V.T_max)  # refresh the paper rows (the no-QP shortcut does not fill them)
         C, d = f.C_all[:m], f.d_all[:m]
         assert np.all(C @ r.jerk <= d + 1e-6 * (1 + np.abs(d)))
         viol, stat = kkt_residual(f.H, -f.H @ jerk_nom, C, d, r.jerk, tol=1e-6)
         assert stat < 1e-6 * (1 + np.linalg.norm(jerk_nom))
         Tn = T + f.params.dt * (A @ r.jerk)
-        assert np.all(np.linalg.norm(Tn, axis=1) <= f.r + 1e-3)  # discrete CBF disk, small cut residual
+        TT = np.sum(T * T, axis=1)
+        r_disk = np.sqrt(TT + min(f.params.alpha_T * f.params.dt, 1.0) * (V.T_max**2 - TT))
+        assert np.all(np.linalg.norm(Tn, axis=1) <= r_disk + 1e-3)  # discrete CBF disk, small cut residual
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "daqp"])
@@ -138,3 +141,22 @@ def test_nominal_jerk_is_deadbeat_with_Tc_equal_dt():
     j = nominal_jerk(xi_1, xi_e, dxi_e, dt, dt)
     dxi = dxi_e + dt * j
     assert np.allclose(xi_e + dt * dxi, xi_1)
+
+
+def test_shortcut_agrees_with_full_solve():
+    """The scalar 'nominal is safe' shortcut returns jerk_nom exactly when the QP would."""
+    rng = np.random.default_rng(7)
+    fast = SaturationFilter()
+    full = SaturationFilter(SaturationFilterParams(solver="daqp"))
+    n_short = 0
+    for _ in range(1000):
+        jerk_nom, A, T = random_case(rng)
+        jerk_nom *= rng.uniform(0, 0.05)
+        safe = fast._nominal_is_safe(jerk_nom, A, T, V.T_max)
+        a = fast.solve(jerk_nom, A, T, V.T_max).jerk.copy()
+        b = full.solve(jerk_nom, A, T, V.T_max)
+        assert np.allclose(a, b.jerk, atol=1e-6 * (1 + np.abs(jerk_nom).max()))
+        if safe:
+            assert not b.active
+        n_short += safe
+    assert 100 < n_short < 1000

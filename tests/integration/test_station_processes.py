@@ -73,7 +73,7 @@ def test_kill_aerial_feedback_on_handle_reaches_zero_within_ramp(pair):
     assert np.all(w[t > t_kill + ramp + SCHED_SLACK] == 0.0)
     # and the aerial station's recording survived SIGKILL (readable, truncated)
     scan = logtools.scan_log(pair.out / "aerial.mcap")
-    assert scan.messages > 100
+    assert scan.message_count > 100
 
 
 def test_injected_bad_messages_are_rejected_and_the_loop_keeps_rate(pair, tmp_path):

@@ -11,6 +11,7 @@ import pytest
 from aerial_station.backends.px4_config import Px4Config, load_signing_key
 from aerial_station.backends.px4_mavlink import Px4MavlinkBackend
 from aerial_station.backends.tilt_actuator import LoopbackTiltActuator, NullTiltActuator, TiltActuator
+from aerial_station.vehicle import VehicleParams
 from sim_backend import px4_emulator
 from teleop.config import ConfigError, from_dict
 from teleop.protocols import ActuatorCommand, VehicleBackend
@@ -73,6 +74,24 @@ def test_stream_rule_needs_more_than_one_second_above_the_rate():
         assert not be.stream_ok()
     finally:
         be.close()
+
+
+def test_entry_point_factory_and_idempotent_hold():
+    from aerial_station.backends.px4_mavlink import make_vehicle_backend
+
+    be = make_vehicle_backend(VehicleParams(), {"url": f"udpout:127.0.0.1:{free_udp_port()}",
+                                                "exit_action": "land"})
+    try:
+        assert be.config.exit_action == "land"
+        be.engage()
+        for _ in range(100):  # the station calls hold() every cycle while in FAULT
+            be.hold()
+        kinds = [t.name for t in be.link._transitions]
+        assert kinds == ["mode AUTO.LAND"]  # one exit request, the pending OFFBOARD replaced
+    finally:
+        be.close()
+    with pytest.raises(ConfigError):
+        make_vehicle_backend(VehicleParams(), {"exit_action": "crash"})
 
 
 def test_stop_path_never_raises_even_when_the_link_is_broken():

@@ -6,6 +6,7 @@ import json
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -28,7 +29,7 @@ def _pingpong(net, proto: str, count: int) -> dict:
     assert pong.stdout.readline().strip() == "READY"
     out = net.a.run([sys.executable, SCRIPT, "ping", "--connect", endpoint, "--count", str(count)],
                     timeout=90)
-    result = json.loads(out.stdout)
+    result = json.loads(out.stdout.splitlines()[-1])
     assert result["ready"], f"zenoh {proto} session over the emulated link never came up"
     return result
 
@@ -61,3 +62,34 @@ def test_tcp_vs_udp_endpoints_at_one_percent_loss():
     assert _p99(tcp["rtt_ms"]) > _p99(udp["rtt_ms"])  # retransmission + head-of-line blocking
     # UDP never waits for a retransmission (which would add >= one 40 ms RTT); 30 ms scheduling margin
     assert max(udp["rtt_ms"]) < 2 * (20 + 5) + 30
+
+
+def test_link_cut_longer_than_the_lease_then_restore_resumes_delivery():
+    """Lease 1 s (as in the deploy configs): a 2.5 s cut closes the session; after restore the
+    connecting peer re-establishes it (retry every 0.2-0.4 s here) and messages flow again."""
+    with two_hosts(delay_ms=10) as net:
+        endpoint = f"tcp/{net.b.addr}:7447"
+        lease = ["--lease-ms", "1000"]
+        pong = net.b.popen([sys.executable, SCRIPT, "pong", "--listen", endpoint, *lease],
+                           stdout=subprocess.PIPE, text=True)
+        assert pong.stdout.readline().strip() == "READY"
+        ping = net.a.popen([sys.executable, SCRIPT, "ping", "--connect", endpoint, *lease, "--count", "700",
+                            "--interval", "0.01"], stdout=subprocess.PIPE, text=True)
+        assert ping.stdout.readline().strip() == "STREAMING"
+        time.sleep(1.5)
+        cut_at = time.monotonic()
+        net.cut()
+        time.sleep(2.5)
+        restored_at = time.monotonic()
+        net.restore()
+        out, _ = ping.communicate(timeout=60)
+    r = json.loads(out.splitlines()[-1])
+    recv_at = r["recv_at"]
+    during = [t for t in recv_at if cut_at + 0.1 < t < restored_at]
+    after = [t for t in recv_at if t > restored_at]
+    print(f"zenoh tcp, lease 1 s: {len(during)} echoes during the 2.5 s cut, first echo "
+          f"{(after[0] - restored_at) * 1000 if after else float('nan'):.0f} ms after restore, "
+          f"{len(after)} after")
+    assert sum(1 for t in recv_at if t < cut_at) > 50
+    assert during == []
+    assert len(after) > 100  # the session came back and the stream resumed

@@ -5,7 +5,8 @@
 
 Peers with scouting off and explicit endpoints. `ping` waits until the path works (first echo), then
 sends `count` stamped messages open-loop at `interval` (200 Hz = the command rate) and prints JSON:
-sent, received, rtt_ms (per echoed message).
+sent, received, rtt_ms, seqs and recv_at (monotonic receipt time) per echoed message; it prints
+STREAMING when the timed stream starts.
 """
 
 from __future__ import annotations
@@ -22,8 +23,11 @@ PING, PONG = "omniteleop/test/cmd/ping", "omniteleop/test/feedback/pong"
 _HDR = struct.Struct("!Id")
 
 
-def session(listen: list[str], connect: list[str]) -> zenoh.Session:
+def session(listen: list[str], connect: list[str], lease_ms: int | None = None) -> zenoh.Session:
     conf = zenoh.Config()
+    if lease_ms:
+        conf.insert_json5("transport/link/tx/lease", str(lease_ms))
+        conf.insert_json5("connect/retry", '{"period_init_ms": 200, "period_max_ms": 400}')
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
@@ -33,7 +37,7 @@ def session(listen: list[str], connect: list[str]) -> zenoh.Session:
 
 
 def pong(args: argparse.Namespace) -> None:
-    s = session(args.listen, args.connect)
+    s = session(args.listen, args.connect, args.lease_ms)
     pub = s.declare_publisher(PONG, express=True)
     s.declare_subscriber(PING, lambda sample: pub.put(sample.payload.to_bytes()))
     print("READY", flush=True)
@@ -42,13 +46,15 @@ def pong(args: argparse.Namespace) -> None:
 
 
 def ping(args: argparse.Namespace) -> None:
-    s = session(args.listen, args.connect)
+    s = session(args.listen, args.connect, args.lease_ms)
     rtts: dict[int, float] = {}
+    recv_at: dict[int, float] = {}
     got_any = threading.Event()
 
     def on_pong(sample: zenoh.Sample) -> None:
         seq, sent = _HDR.unpack_from(sample.payload.to_bytes())
         rtts.setdefault(seq, (time.monotonic() - sent) * 1000.0)
+        recv_at.setdefault(seq, time.monotonic())
         got_any.set()
 
     s.declare_subscriber(PONG, on_pong)
@@ -60,14 +66,18 @@ def ping(args: argparse.Namespace) -> None:
     ready = got_any.is_set()
     time.sleep(0.2)
     rtts.clear()
+    recv_at.clear()
+    print("STREAMING", flush=True)
     start = time.monotonic()
     for seq in range(args.count if ready else 0):
         time.sleep(max(0.0, start + seq * args.interval - time.monotonic()))
         pub.put(_HDR.pack(seq, time.monotonic()))
     time.sleep(args.wait)
     rtts.pop(0xFFFFFFFF, None)
+    recv_at.pop(0xFFFFFFFF, None)
     print(json.dumps({"ready": ready, "sent": args.count, "received": len(rtts),
-                      "rtt_ms": [rtts[k] for k in sorted(rtts)]}), flush=True)
+                      "rtt_ms": [rtts[k] for k in sorted(rtts)], "seqs": sorted(recv_at),
+                      "recv_at": [recv_at[k] for k in sorted(recv_at)]}), flush=True)
     s.close()
 
 
@@ -80,6 +90,7 @@ def main() -> None:
     parser.add_argument("--interval", type=float, default=0.005)
     parser.add_argument("--wait", type=float, default=1.0)
     parser.add_argument("--warmup", type=float, default=15.0)
+    parser.add_argument("--lease-ms", type=int, default=None, help="link lease; also fast reconnect")
     args = parser.parse_args()
     pong(args) if args.role == "pong" else ping(args)
 
