@@ -188,17 +188,16 @@ class AerialCore:
         np.matmul(G, ds.dxi_d, out=self._w_cmd)
         self._w_cmd += w0
         self.ctrl.integrate(self.dt)
-        planar = self.alloc.B_pinv @ self._w_cmd
-        Tc, Ts = planar[0::2], planar[1::2]
-        thrust = np.sqrt(Tc * Tc + Ts * Ts)
-        d.thrust_margin = float(self.vehicle.T_max - thrust.max())
+        pl = (self.alloc.B_pinv @ self._w_cmd).tolist()
+        thrust = [math.hypot(pl[k], pl[k + 1]) for k in range(0, len(pl), 2)]
+        T_max, T_min = self.vehicle.T_max, self.vehicle.T_min
+        d.thrust_margin = T_max - max(thrust)
         if not math.isfinite(d.thrust_margin):
             return self._reject()
         if prm.clip_thrust:
-            np.minimum(thrust, self.vehicle.T_max, out=thrust)
-            np.maximum(thrust, self.vehicle.T_min, out=thrust)
+            thrust = [T_max if x > T_max else (T_min if x < T_min else x) for x in thrust]
         o.thrust[:] = thrust
-        o.tilt[:] = np.arctan2(Ts, Tc)
+        o.tilt[:] = [math.atan2(pl[k + 1], pl[k]) for k in range(0, len(pl), 2)]
         o.wrench_body[:] = self._w_cmd
         self._w_applied[:] = self._w_cmd
         return o

@@ -67,8 +67,7 @@ class FeedbackFilter:
         self._cue = np.zeros((6, 2))
         self._body = np.zeros((6, 2))
         self._K12 = np.stack([self.K1, self.K2], axis=1)
-        self._wf = np.zeros((3, 2))
-        self._wt = np.zeros((3, 2))
+
 
     def compute(self, G, R, xi_1, xi_c, jerk_2, jerk_nom) -> FeedbackWrench:
         o, T_h = self.out, self.params.T_h
@@ -79,15 +78,17 @@ class FeedbackFilter:
         cue[:, 1] *= T_h
         body = self._body
         np.matmul(G, cue, out=body)
-        body *= self._K12  # K1 w_filt1, K2 w_filt2
-        np.matmul(R, body[:3], out=self._wf)
-        np.matmul(R, body[3:], out=self._wt)
-        o.interaction_body[:] = body[:, 0]
-        o.saturation_body[:] = body[:, 1]
-        np.add(body[:, 0], body[:, 1], out=o.total_body)  # eq. (31)
-        o.interaction_world[:3] = self._wf[:, 0]
-        o.interaction_world[3:] = self._wt[:, 0]
-        o.saturation_world[:3] = self._wf[:, 1]
-        o.saturation_world[3:] = self._wt[:, 1]
-        np.add(o.interaction_world, o.saturation_world, out=o.total_world)
+        body *= self._K12  # columns K1 w_filt1, K2 w_filt2
+        (i0, s0), (i1, s1), (i2, s2), (i3, s3), (i4, s4), (i5, s5) = body.tolist()
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+        iw = (r00 * i0 + r01 * i1 + r02 * i2, r10 * i0 + r11 * i1 + r12 * i2, r20 * i0 + r21 * i1 + r22 * i2,
+              r00 * i3 + r01 * i4 + r02 * i5, r10 * i3 + r11 * i4 + r12 * i5, r20 * i3 + r21 * i4 + r22 * i5)
+        sw = (r00 * s0 + r01 * s1 + r02 * s2, r10 * s0 + r11 * s1 + r12 * s2, r20 * s0 + r21 * s1 + r22 * s2,
+              r00 * s3 + r01 * s4 + r02 * s5, r10 * s3 + r11 * s4 + r12 * s5, r20 * s3 + r21 * s4 + r22 * s5)
+        o.interaction_body[:] = (i0, i1, i2, i3, i4, i5)
+        o.saturation_body[:] = (s0, s1, s2, s3, s4, s5)
+        o.total_body[:] = (i0 + s0, i1 + s1, i2 + s2, i3 + s3, i4 + s4, i5 + s5)  # eq. (31)
+        o.interaction_world[:] = iw
+        o.saturation_world[:] = sw
+        o.total_world[:] = [a + b for a, b in zip(iw, sw, strict=True)]
         return o

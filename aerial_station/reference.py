@@ -67,8 +67,9 @@ class DesiredState:
         self.xi_d += dt * self.dxi_d
         self.p_d += dt * self.xi_d[:3]
         w1, w2, w3 = self.xi_d[3:].tolist()
-        exp_so3_into(dt * w1, dt * w2, dt * w3, self._dR)
-        np.matmul(self.R_d.copy(), self._dR, out=self.R_d)
+        if w1 != 0.0 or w2 != 0.0 or w3 != 0.0:
+            exp_so3_into(dt * w1, dt * w2, dt * w3, self._dR)
+            np.matmul(self.R_d.copy(), self._dR, out=self.R_d)
         self._n += 1
         if self._n % 1000 == 0:  # keep R_d on SO(3) against round-off drift
             U, _, Vt = np.linalg.svd(self.R_d)

@@ -49,9 +49,7 @@ def run(*, n: int) -> dict:
         HandParams(
             segments=(
                 HandSegment(kind="hold", duration=0.2),
-                HandSegment(
-                    kind="move", offset=(0.06, 0.03, -0.02), rot_offset=(0.0, 0.0, 0.3), move_time=2.0
-                ),
+                HandSegment(kind="move", offset=(0.06, 0.03, -0.02), rot_offset=(0.0, 0.0, 0.3), move_time=2.0),
             )
         )
     )
@@ -91,9 +89,7 @@ def run(*, n: int) -> dict:
         "feedback intake": lambda: core.feedback.update(fb, 0.01),
         "admittance (eq. 9)": lambda: a.step(core.observer.w_ext, core.dt),
         "IK iteration": lambda: core.ik.iterate(a.p_d, a.R_d),
-        "joint PD": lambda: core.joint.compute(
-            js.q, js.dq, core.ik.q, core._dq_des, core.dyn.g, core.observer.r
-        ),
+        "joint PD": lambda: core.joint.compute(js.q, js.dq, core.ik.q, core._dq_des, core.dyn.g, core.observer.r),
         "deadband map (eq. 10)": lambda: core.command.map(core.out.e_ee),
     }
     res = {

@@ -29,21 +29,13 @@ from teleop.config import doc
 @dataclass(frozen=True)
 class AdmittanceParams:
     mass_t: tuple[float, float, float] = field(default=(1.0, 1.0, 1.0), metadata=doc("M_t diagonal [kg]"))
-    damping_t: tuple[float, float, float] = field(
-        default=(12.6, 12.6, 12.6), metadata=doc("C_t diagonal [N s/m]")
-    )
-    stiffness_t: tuple[float, float, float] = field(
-        default=(40.0, 40.0, 40.0), metadata=doc("P_t diagonal [N/m]")
-    )
-    inertia_r: tuple[float, float, float] = field(
-        default=(0.025, 0.025, 0.025), metadata=doc("M_r diagonal [kg m^2]")
-    )
+    damping_t: tuple[float, float, float] = field(default=(12.6, 12.6, 12.6), metadata=doc("C_t diagonal [N s/m]"))
+    stiffness_t: tuple[float, float, float] = field(default=(40.0, 40.0, 40.0), metadata=doc("P_t diagonal [N/m]"))
+    inertia_r: tuple[float, float, float] = field(default=(0.025, 0.025, 0.025), metadata=doc("M_r diagonal [kg m^2]"))
     damping_r: tuple[float, float, float] = field(
         default=(0.316, 0.316, 0.316), metadata=doc("C_r diagonal [N m s/rad]")
     )
-    stiffness_r: tuple[float, float, float] = field(
-        default=(1.0, 1.0, 1.0), metadata=doc("P_r diagonal [N m/rad]")
-    )
+    stiffness_r: tuple[float, float, float] = field(default=(1.0, 1.0, 1.0), metadata=doc("P_r diagonal [N m/rad]"))
     max_offset: float = field(default=0.15, metadata=doc("bound on ||p_d - p_0|| [m]"))
     max_angle: float = field(default=0.8, metadata=doc("bound on the angle of R_0^T R_d [rad]"))
 

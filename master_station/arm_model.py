@@ -27,9 +27,7 @@ EE_FRAME = "handle"
 class ArmModelParams:
     """Which URDF, and what the URDF does not say (reflected rotor inertia, neutral posture)."""
 
-    urdf: str = field(
-        default="", metadata=doc("leader-arm URDF path; empty = the packaged FACTR 7-DoF model")
-    )
+    urdf: str = field(default="", metadata=doc("leader-arm URDF path; empty = the packaged FACTR 7-DoF model"))
     ee_frame: str = field(default=EE_FRAME, metadata=doc("end-effector (handle) frame name in the URDF"))
     armature: tuple[float, ...] = field(
         default=(2e-3, 2e-3, 1.5e-3, 1.5e-3, 1e-3, 1e-3, 1e-3),
@@ -37,9 +35,7 @@ class ArmModelParams:
     )
     q_neutral: tuple[float, ...] = field(
         default=(0.0, 0.7, 0.0, -1.8, 0.0, 1.1, 0.0),
-        metadata=doc(
-            "neutral / comfortable posture: handle ~0.63 m up, upright, well away from limits [rad]"
-        ),
+        metadata=doc("neutral / comfortable posture: handle ~0.63 m up, upright, well away from limits [rad]"),
     )
 
 

@@ -104,9 +104,7 @@ class MasterCore:
         self.admittance = Admittance(pr.admittance, p0, R0)
         self.ik = DlsIK(self.kin, pr.ik)
         ob = pr.observer
-        self.joint = JointPD(
-            pr.joint, self.dyn.tau_max, ob.friction_viscous, ob.friction_coulomb, ob.friction_eps
-        )
+        self.joint = JointPD(pr.joint, self.dyn.tau_max, ob.friction_viscous, ob.friction_coulomb, ob.friction_eps)
         self.command = CommandMap(pr.command, self.R_WO, R0)
         self.feedback = FeedbackIntake(pr.feedback, self.R_WO, pr.dt)
         n = self.dyn.nv

@@ -30,12 +30,8 @@ class IKParams:
     damping: float = field(default=0.02, metadata=doc("lambda of the damped least squares [-]"))
     gain: float = field(default=1.0, metadata=doc("task gain k per iteration (1 = full Newton step) [-]"))
     max_step: float = field(default=0.2, metadata=doc("max joint change per iteration [rad]"))
-    posture_gain: float = field(
-        default=0.05, metadata=doc("k_post, pull towards the comfortable posture [-]")
-    )
-    limit_margin: float = field(
-        default=0.15, metadata=doc("band inside each joint limit where avoidance acts [rad]")
-    )
+    posture_gain: float = field(default=0.05, metadata=doc("k_post, pull towards the comfortable posture [-]"))
+    limit_margin: float = field(default=0.15, metadata=doc("band inside each joint limit where avoidance acts [rad]"))
     limit_gain: float = field(default=0.5, metadata=doc("k_lim, push out of the margin band [-]"))
     iters_per_step: int = field(default=1, metadata=doc("IK iterations per device period (warm-started)"))
     max_iters: int = field(default=200, metadata=doc("iteration cap of solve()"))
@@ -93,9 +89,7 @@ class DlsIK:
     def reset(self, q: np.ndarray) -> None:
         self.q[:] = np.clip(q, self.lo, self.hi)
 
-    def solve(
-        self, p_des: np.ndarray, R_des: np.ndarray, q_init: np.ndarray | None = None
-    ) -> tuple[np.ndarray, bool]:
+    def solve(self, p_des: np.ndarray, R_des: np.ndarray, q_init: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
         """Iterate to convergence (or max_iters); returns (q copy, converged)."""
         if q_init is not None:
             self.reset(q_init)

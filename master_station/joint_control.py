@@ -42,9 +42,7 @@ class JointControlParams:
         default=0.0,
         metadata=doc("fraction of the observer residual r cancelled in tau (DOB feed-forward, see above)"),
     )
-    tau_scale: float = field(
-        default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]")
-    )
+    tau_scale: float = field(default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]"))
 
 
 class JointPD:
@@ -64,12 +62,8 @@ class JointPD:
         self.kd = np.asarray(params.kd, dtype=float)
         self.tau_max = params.tau_scale * np.asarray(tau_max, dtype=float)
         self._neg_tau_max = -self.tau_max
-        self.b = params.friction_ff * (
-            np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous)
-        )
-        self.fc = params.friction_ff * (
-            np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb)
-        )
+        self.b = params.friction_ff * (np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous))
+        self.fc = params.friction_ff * (np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb))
         self.eps = friction_eps
         self.tau = np.zeros(n)  # commanded joint torque tau^[jnt] [N m]
         self.saturated = np.zeros(n, dtype=bool)

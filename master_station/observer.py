@@ -44,9 +44,7 @@ class ObserverParams:
     friction_coulomb: tuple[float, ...] = field(
         default=(0.01,) * 7, metadata=doc("nominal Coulomb friction f_c per joint [N m]")
     )
-    friction_eps: float = field(
-        default=0.02, metadata=doc("tanh regularisation speed of Coulomb friction [rad/s]")
-    )
+    friction_eps: float = field(default=0.02, metadata=doc("tanh regularisation speed of Coulomb friction [rad/s]"))
     damping: float = field(default=0.01, metadata=doc("lambda of the damped pseudo-inverse of J_ee^T [-]"))
     force_max: float = field(default=40.0, metadata=doc("clamp on ||f_ext_hat|| [N]"))
     torque_max: float = field(default=5.0, metadata=doc("clamp on ||tau_ext_hat|| [N m]"))

@@ -29,22 +29,14 @@ from .operator import OperatorHand
 class MasterArmSimParams:
     dt: float = field(default=0.001, metadata=doc("physics step [s]"))
     arm: ArmModelParams = field(default_factory=ArmModelParams)
-    q0: tuple[float, ...] = field(
-        default=(), metadata=doc("initial joint angles; empty = neutral posture [rad]")
-    )
-    friction_viscous: tuple[float, ...] = field(
-        default=(0.02,) * 7, metadata=doc("viscous friction [N m s/rad]")
-    )
+    q0: tuple[float, ...] = field(default=(), metadata=doc("initial joint angles; empty = neutral posture [rad]"))
+    friction_viscous: tuple[float, ...] = field(default=(0.02,) * 7, metadata=doc("viscous friction [N m s/rad]"))
     friction_coulomb: tuple[float, ...] = field(default=(0.01,) * 7, metadata=doc("Coulomb friction [N m]"))
     friction_eps: float = field(default=0.02, metadata=doc("tanh regularisation speed [rad/s]"))
-    encoder_counts: int = field(
-        default=4096, metadata=doc("encoder counts per revolution; 0 = no quantisation")
-    )
+    encoder_counts: int = field(default=4096, metadata=doc("encoder counts per revolution; 0 = no quantisation"))
     q_noise: float = field(default=0.0, metadata=doc("position noise std [rad]"))
     dq_noise: float = field(default=0.005, metadata=doc("velocity noise std [rad/s]"))
-    dq_resolution: float = field(
-        default=0.0, metadata=doc("velocity quantum (Dynamixel: 0.024); 0 = off [rad/s]")
-    )
+    dq_resolution: float = field(default=0.0, metadata=doc("velocity quantum (Dynamixel: 0.024); 0 = off [rad/s]"))
     seed: int = field(default=0, metadata=doc("noise seed (same seed -> same trajectory)"))
 
 

@@ -96,9 +96,7 @@ class OperatorHand:
 
     @classmethod
     def constant_wrench(cls, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0)) -> OperatorHand:
-        return cls(
-            HandParams(segments=(HandSegment(kind="wrench", force=tuple(force), torque=tuple(torque)),))
-        )
+        return cls(HandParams(segments=(HandSegment(kind="wrench", force=tuple(force), torque=tuple(torque)),)))
 
     def segment(self, t: float) -> tuple[HandSegment, float]:
         """Active segment at t and the time since it began."""

@@ -192,3 +192,45 @@ def config_hash(obj: Any) -> str:
     """Short stable hash of a config (for Status messages and recordings)."""
     blob = json.dumps(to_dict(obj), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as a TOML value")
+
+
+def dump_toml(obj: Any, header: str = "") -> str:
+    """A dataclass config as TOML text, each key commented with its field doc (for deploy/config)."""
+    lines: list[str] = [f"# {h}" if h else "#" for h in header.splitlines()] if header else []
+
+    def table(o: Any, name: str) -> None:
+        fields = dataclasses.fields(o)
+        scalars = [f for f in fields if not dataclasses.is_dataclass(getattr(o, f.name))
+                   and not isinstance(getattr(o, f.name), dict)]
+        if name:
+            lines.extend(["", f"[{name}]"])
+        for f in scalars:
+            v = getattr(o, f.name)
+            note = f.metadata.get("doc", "")
+            if v is None or (isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0])):
+                lines.append(f"# {f.name}: {note} (not set)")
+                continue
+            lines.append(f"{f.name} = {_toml_value(v)}" + (f"  # {note}" if note else ""))
+        for f in fields:
+            v = getattr(o, f.name)
+            sub = f"{name}.{f.name}" if name else f.name
+            if dataclasses.is_dataclass(v):
+                table(v, sub)
+            elif isinstance(v, dict):
+                lines.extend(["", f"[{sub}]  # {f.metadata.get('doc', '')}"])
+                lines.extend(f"{k} = {_toml_value(x)}" for k, x in v.items())
+
+    table(obj, "")
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -179,9 +179,16 @@ def summarize(out_dir: Path, *, rc_master: int, rc_aerial: int, events: list[str
         if len(r):
             s["rtt_ms"] = {"p50": float(np.percentile(r, 50) * 1e3), "p99": float(np.percentile(r, 99) * 1e3),
                            "max": float(r.max() * 1e3)}
-    if "state" in f:
-        states = [str(x) for x in f["state"]]
-        s["aerial_states"] = sorted(set(states))
+    states: list[str] = []
+
+    def on(ch: Any, msg: Any) -> None:
+        if ch.topic == "aerial/signals":
+            st = logtools.decode(ch, msg.data).get("state")
+            if not states or states[-1] != st:
+                states.append(str(st))
+
+    logtools.scan_log(a_path, on)
+    s["aerial_state_sequence"] = states
     if m_path.exists():
         ms = logtools.load_signals(m_path).get("master/signals")
         s["master_samples"] = 0 if ms is None else len(ms[0])
@@ -190,7 +197,7 @@ def summarize(out_dir: Path, *, rc_master: int, rc_aerial: int, events: list[str
 
 def print_summary(s: dict[str, Any], out_dir: Path) -> None:
     print("teleop demo: summary")
-    for k in ("duration_s", "aerial_states", "max_rotor_thrust_N", "T_max_N", "thrust_limit_respected",
+    for k in ("duration_s", "aerial_state_sequence", "max_rotor_thrust_N", "T_max_N", "thrust_limit_respected",
               "max_feedback_force_N", "final_p_world", "rtt_ms", "exit_codes"):
         if k in s:
             print(f"  {k:24s} {s[k]}")

@@ -8,6 +8,7 @@ station's own shutdown path (backend/device left in their safe state).
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -97,6 +98,8 @@ def run_loop(step: Callable[[], None], clock: Any, stop: StopFlag, *, duration_s
     t_end = None if duration_s is None else time.monotonic() + duration_s
     first = True
     reason = "stopped"
+    gc.collect()
+    gc.freeze()  # start-up objects leave the GC's view: no 10+ ms full collections in the loop
     try:
         while True:
             clock.wait()

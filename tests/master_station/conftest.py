@@ -11,9 +11,7 @@ from sim_backend.operator import OperatorHand
 
 
 class Loop:
-    def __init__(
-        self, hand: OperatorHand | None = None, core_params: MasterCoreParams | None = None, **sim_kw
-    ):
+    def __init__(self, hand: OperatorHand | None = None, core_params: MasterCoreParams | None = None, **sim_kw):
         self.core = MasterCore(core_params)
         self.sim = MasterArmSim(MasterArmSimParams(**sim_kw), hand=hand)
         self.out = None

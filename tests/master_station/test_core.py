@@ -67,9 +67,7 @@ def test_stays_stable_under_a_stiff_grasp(make_loop, k_hand):
             damping_r=k_hand / 20000.0,
             segments=(
                 HandSegment(kind="hold", duration=0.3),
-                HandSegment(
-                    kind="move", offset=(0.05, 0.02, -0.02), rot_offset=(0.2, 0.0, 0.2), move_time=0.5
-                ),
+                HandSegment(kind="move", offset=(0.05, 0.02, -0.02), rot_offset=(0.2, 0.0, 0.2), move_time=0.5),
             ),
         )
     )
@@ -98,9 +96,7 @@ def test_hand_push_beyond_deadband_commands_the_twist_with_slope_k_m(make_loop):
 
 
 def test_engage_needs_the_handle_at_neutral_and_disengaged_means_zero_twist(make_loop):
-    hand = OperatorHand(
-        HandParams(segments=(HandSegment(kind="move", offset=(0.06, 0.0, 0.0), move_time=0.5),))
-    )
+    hand = OperatorHand(HandParams(segments=(HandSegment(kind="move", offset=(0.06, 0.0, 0.0), move_time=0.5),)))
     loop = make_loop(hand=hand)
     loop.run(2.0)
     assert loop.out.state == IDLE
@@ -180,7 +176,5 @@ def test_default_toml_equals_the_dataclass_defaults():
     from master_station.core import DEFAULT_TOML
 
     assert MasterCoreParams.load(DEFAULT_TOML) == MasterCoreParams()
-    p = MasterCoreParams.load(
-        DEFAULT_TOML, ["command.mode=full", "admittance.stiffness_t=[60.0, 60.0, 60.0]"]
-    )
+    p = MasterCoreParams.load(DEFAULT_TOML, ["command.mode=full", "admittance.stiffness_t=[60.0, 60.0, 60.0]"])
     assert p.command.mode == "full" and p.admittance.stiffness_t == (60.0, 60.0, 60.0)

@@ -41,9 +41,7 @@ def test_an_old_sample_is_ramped_by_its_own_age():
     assert np.linalg.norm(fb.update(W, pr.timeout + 0.25 * pr.ramp_time)[:3]) == pytest.approx(1.5)
 
 
-@pytest.mark.parametrize(
-    "bad", [np.array([np.nan, 0, 0, 0, 0, 0]), np.array([np.inf, 0, 0, 0, 0, 0]), np.ones(5)]
-)
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0, 0, 0, 0, 0]), np.array([np.inf, 0, 0, 0, 0, 0]), np.ones(5)])
 def test_non_finite_or_malformed_is_rejected_and_treated_as_missing(bad):
     fb = FeedbackIntake(FeedbackParams(), np.eye(3), DT)
     fb.update(W, 0.0)

@@ -86,8 +86,9 @@ def test_entry_point_factory_and_idempotent_hold():
         be.engage()
         for _ in range(100):  # the station calls hold() every cycle while in FAULT
             be.hold()
-        kinds = [t.name for t in be.link._transitions]
-        assert kinds == ["mode AUTO.LAND"]  # one exit request, the pending OFFBOARD replaced
+        time.sleep(0.3)  # no autopilot here: the I/O thread refuses the (single) exit request
+        refused = [e.text for e in be.drain_events() if e.kind == "refused"]
+        assert refused == ["mode AUTO.LAND not requested: no autopilot heartbeat"]  # OFFBOARD replaced
     finally:
         be.close()
     with pytest.raises(ConfigError):
@@ -154,3 +155,42 @@ def test_actuator_controls_interface_hovers(emulator, tmp_path):
     finally:
         run.stop()
     assert "mode AUTO.LOITER (commanded)" in emu.text()
+
+
+@pytest.mark.integration
+def test_state_from_local_position_and_attitude_when_odometry_is_off(emulator, monitor):
+    from aerial_station.backends.px4_config import StreamRates
+    from aerial_station.backends.px4_mavlink import mavlink2
+
+    _, port = emulator()
+    mon = monitor(port)
+    ack = mon.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ODOMETRY, -1)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    be = Px4MavlinkBackend(Px4Config(url=f"udpout:127.0.0.1:{port}", streams=StreamRates(odometry_hz=0.0)))
+    try:
+        assert wait_for(lambda: be.read_state().healthy, 10)
+        st = be.read_state()
+        assert np.allclose(st.R_world_body, np.eye(3), atol=1e-6) and abs(st.p_world[2]) < 0.01
+        assert be.link._odom_seen < 0  # really the LOCAL_POSITION_NED + ATTITUDE_QUATERNION path
+    finally:
+        be.close()
+
+
+@pytest.mark.integration
+def test_emulator_param_protocol(emulator, monitor):
+    _, port = emulator("--com-of-loss-t", "0.8", "--com-obl-rc-act", "4")
+    mon = monitor(port)
+    assert mon.wait("HEARTBEAT") is not None
+    mon.c.mav.param_request_list_send(1, 1)
+    got = {}
+    for _ in range(2):
+        m = mon.wait("PARAM_VALUE")
+        assert m is not None
+        got[m.param_id] = m
+    assert got["COM_OF_LOSS_T"].param_count == 2 and abs(got["COM_OF_LOSS_T"].param_value - 0.8) < 1e-6
+    from sim_backend.px4_emulator_streams import param_decode
+
+    assert param_decode(got["COM_OBL_RC_ACT"].param_value, got["COM_OBL_RC_ACT"].param_type) == 4
+    mon.c.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
+    m = mon.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T")
+    assert m is not None and m.param_index == 0

@@ -61,9 +61,7 @@ def test_hand_force_enters_as_j_transpose_f_and_matches_pinocchio_external_force
 
 def test_same_seed_same_trajectory_different_seed_different_measurements():
     def run(seed):
-        sim = MasterArmSim(
-            MasterArmSimParams(seed=seed, q_noise=1e-4), hand=OperatorHand.constant_wrench((1, 0, 0))
-        )
+        sim = MasterArmSim(MasterArmSimParams(seed=seed, q_noise=1e-4), hand=OperatorHand.constant_wrench((1, 0, 0)))
         model = ArmModel()
         qs = []
         for _ in range(300):

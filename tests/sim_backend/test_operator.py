@@ -15,9 +15,7 @@ I3 = np.eye(3)
 
 def test_no_hand_and_release_give_zero_wrench():
     assert np.all(OperatorHand.none().wrench(0.0, P, I3, np.ones(3), np.ones(3)) == 0.0)
-    hand = OperatorHand(
-        HandParams(segments=(HandSegment(kind="hold", duration=1.0), HandSegment(kind="release")))
-    )
+    hand = OperatorHand(HandParams(segments=(HandSegment(kind="hold", duration=1.0), HandSegment(kind="release"))))
     hand.wrench(0.0, P, I3, Z, Z)
     assert np.all(hand.wrench(1.5, P + 0.1, I3, Z, Z) == 0.0)
 
