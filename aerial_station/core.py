@@ -191,9 +191,9 @@ class AerialCore:
         pl = (self.alloc.B_pinv @ self._w_cmd).tolist()
         thrust = [math.hypot(pl[k], pl[k + 1]) for k in range(0, len(pl), 2)]
         T_max, T_min = self.vehicle.T_max, self.vehicle.T_min
-        d.thrust_margin = T_max - max(thrust)
-        if not math.isfinite(d.thrust_margin):
+        if not math.isfinite(sum(pl)):  # overflow / NaN reaching the allocation
             return self._reject()
+        d.thrust_margin = T_max - max(thrust)
         if prm.clip_thrust:
             thrust = [T_max if x > T_max else (T_min if x < T_min else x) for x in thrust]
         o.thrust[:] = thrust

@@ -12,14 +12,15 @@ finite and negative: the constraint then demands a strict decrease of ||T_i||, n
 Discrete-time guard (our addition, ``guard_cuts = 0`` gives the paper's filter verbatim): with
 T_c1 = T_c2 = Delta T one period of jerk moves T_i by dt A_i jerk, which can be large and orthogonal to
 T_i, so the linearised eq. (27) alone misses the second-order term. The guard enforces the discrete CBF
-||T_i + dt A_i jerk||^2 <= ||T_i||^2 + alpha_T dt h_i (a disk of radius r_i) by cutting planes: after a
-solve, every rotor whose predicted thrust leaves its disk gets the tangent halfspace
-n^T (T_i + dt A_i jerk) <= r_i at the predicted direction n, and the QP is solved again (at most
-``guard_cuts`` rounds). The cuts are outer approximations, so the result converges to the disk from
-outside; the residual is reported in ``guard_violation``.
+||T_i + dt A_i jerk||^2 <= ||T_i||^2 + alpha_T dt h_i (a disk of radius r_i <= T_max) by cutting planes:
+every rotor whose predicted thrust (first with jerk_nom, then with each solution) leaves its disk gets the
+tangent halfspace n^T (T_i + dt A_i jerk) <= r_i - guard_tol at the predicted direction n, and the QP is
+solved again (at most ``guard_cuts`` extra rounds). Aiming ``guard_tol`` inside, the outer approximation
+lands inside the exact disk after a few rounds; a residual (max rounds reached) is in ``guard_violation``.
 
 Solvers: ``"fast"`` (default) returns jerk_nom when it already satisfies every constraint (then it is
-the exact minimiser) and otherwise calls DAQP directly on the prebuilt buffers; any qpsolvers name
+the exact minimiser) and otherwise calls DAQP directly (jerk scaled to O(1), rows normalised so that
+absolute tolerances mean the same for paper rows and cuts); any qpsolvers name
 (``"clarabel"``...) solves the same QP through qpsolvers. If the QP is infeasible or the solver fails the
 result is flagged (``feasible = False``) and ``jerk`` is the caller's fallback (default: zero jerk,
 i.e. keep the current desired acceleration); it is always finite and nothing raises.
@@ -49,6 +50,7 @@ class SaturationFilterParams:
     T_c2: float = field(default=0.005, metadata=doc("nominal-jerk time constant T_c2 [s]"))
     dt: float = field(default=0.005, metadata=doc("control period for the discrete-time guard [s]"))
     guard_cuts: int = field(default=8, metadata=doc("cutting-plane rounds of the discrete guard (0: off)"))
+    guard_tol: float = field(default=1e-3, metadata=doc("guard cuts aim this far inside the disk [N]"))
     solver: str = field(default="fast", metadata=doc('"fast" (check + DAQP) or a qpsolvers solver name'))
 
     def __post_init__(self) -> None:
@@ -82,7 +84,7 @@ class SaturationFilter:
     def __init__(self, params: SaturationFilterParams | None = None, n_rotors: int = 6):
         self.params = p = params or SaturationFilterParams()
         self.n = n_rotors
-        m_max = n_rotors * (1 + p.guard_cuts)
+        m_max = n_rotors * (2 + p.guard_cuts)  # paper rows + cuts before the first and after each solve
         self.Ws = np.array(p.W_s, dtype=float)
         self.H = np.diag(self.Ws)
         self.C_all = np.zeros((m_max, 6))  # rows 0..n-1: c_i = 2 A_i^T T_i (eq. 27); then guard cuts
@@ -170,14 +172,17 @@ class SaturationFilter:
         return np.sqrt(self._TT2.sum(axis=1)) - self.radii()
 
     def _add_cuts(self, A, T, excess, m: int) -> int:
-        """Append the tangent cut n^T (T_i + dt A_i j) <= r_i for every rotor outside its disk."""
-        Tn = self._Tn
-        for i in np.flatnonzero(excess > 1e-9 * (1.0 + self.r)):
-            nvec = Tn[i] / np.sqrt(Tn[i] @ Tn[i])
-            self.C_all[m] = self.params.dt * (nvec @ A[i])
-            self.d_all[m] = self.r[i] - nvec @ T[i]
-            m += 1
-        return m
+        """Append the tangent cut n^T (T_i + dt A_i j) <= r_i - guard_tol for every rotor outside its disk."""
+        idx = np.flatnonzero(excess > 0.0)
+        k = idx.size
+        if k == 0 or m + k > self.C_all.shape[0]:
+            return m
+        Tn = self._Tn[idx]
+        nvec = Tn / np.sqrt(np.sum(Tn * Tn, axis=1))[:, None]
+        np.einsum("ki,kij->kj", nvec, A[idx], out=self.C_all[m : m + k])
+        self.C_all[m : m + k] *= self.params.dt
+        self.d_all[m : m + k] = np.maximum(self.r[idx] - self.params.guard_tol, 0.0) - np.sum(nvec * T[idx], 1)
+        return m + k
 
     def _nominal_is_safe(self, jerk_nom, A, T, T_max) -> bool:
         """Scalar check that jerk_nom satisfies eq. (27) and the discrete guard for every rotor (then it is
@@ -200,7 +205,7 @@ class SaturationFilter:
                 nn, r2 = nc * nc + ns * ns, TT + k * h_raw
                 if nn > r2:
                     r = math.sqrt(max(r2, 0.0))
-                    if math.sqrt(nn) - r > 1e-9 * (1.0 + r):
+                    if math.sqrt(nn) > r:
                         return False
         return True
 
@@ -217,8 +222,10 @@ class SaturationFilter:
         m = self.n
         x = jerk_nom
         r.guard_violation = 0.0
+        if p.guard_cuts:  # first cuts at the rotors the nominal jerk would push out of their disk
+            m = self._add_cuts(A, T, self._excess(A, T, x), m)
         for rnd in range(p.guard_cuts + 1):
-            if rnd > 0 or (self.C @ x > self.d).any():
+            if rnd > 0 or m > self.n or (self.C @ x > self.d).any():
                 try:
                     x, r.status = self._qp(m)
                 except Exception as exc:  # a failed solve is data, not an exception in the loop
@@ -229,7 +236,7 @@ class SaturationFilter:
                 break
             excess = self._excess(A, T, x)
             r.guard_violation = max(excess.max().item(), 0.0)
-            if rnd == p.guard_cuts or r.guard_violation <= 1e-9 * (1.0 + self.r.max().item()):
+            if rnd == p.guard_cuts or r.guard_violation <= 0.0:
                 break
             m = self._add_cuts(A, T, excess, m)
         self.jerk[:] = x

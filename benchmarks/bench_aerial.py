@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,6 +23,8 @@ from aerial_station.core import AerialCore
 from aerial_station.params import AerialCoreParams
 from aerial_station.vehicle import VehicleParams
 from teleop.lie import GRAVITY, exp_so3
+
+REFERENCES = ("clarabel", "daqp")  # qpsolvers back-ends the fast path is checked against
 
 
 class _Plant:
@@ -42,8 +45,11 @@ class _Plant:
 
 
 def command(k: int) -> np.ndarray:
+    """Smooth sines plus, every 2.5 s, a 0.4 m/s step in x (the deadbeat T_c = dt reference asks for a
+    large acceleration, which exercises the saturation filter)."""
     t = k * 0.005
-    return np.array([0.3 * np.sin(0.5 * t), 0.2 * np.sin(0.3 * t), 0.1 * np.sin(0.7 * t), 0.0, 0.0,
+    step = 0.4 if (k // 500) % 2 == 1 else 0.0
+    return np.array([0.3 * np.sin(0.5 * t) + step, 0.2 * np.sin(0.3 * t), 0.1 * np.sin(0.7 * t), 0.0, 0.0,
                      0.3 * np.sin(0.2 * t)])
 
 
@@ -51,36 +57,45 @@ def run(steps: int, compare: bool) -> dict:
     v = VehicleParams()
     cores = {"fast": AerialCore(v)}
     if compare:
-        cores["clarabel"] = AerialCore(v, dataclasses.replace(AerialCoreParams(), solver="clarabel"))
-    times = {k: np.zeros(steps) for k in cores}
+        for name in REFERENCES:
+            cores[name] = AerialCore(v, dataclasses.replace(AerialCoreParams(), solver=name))
+    sat_active = np.zeros(steps, dtype=bool)
+    times = {k: np.zeros(steps) for k in cores}  # wall clock (includes preemption on a shared host)
+    cpu = {k: np.zeros(steps) for k in cores}  # thread CPU time (the code's own cost)
     plant = _Plant(v)
-    worst = 0.0
-    counts = {"interaction_active": 0, "saturation_active": 0, "saturation_infeasible_clarabel": 0}
+    worst = dict.fromkeys(REFERENCES, 0.0)
+    counts = {"interaction_active": 0, "saturation_active": 0, "saturation_failed_clarabel": 0}
     for k in range(steps):
         plant.f_ext[0] = 8.0 if (k // 1000) % 2 == 1 else 0.0  # sustained pushes (5 s on, 5 s off)
         xi_c = command(k)
         outs = {}
         for name, core in cores.items():
-            t0 = time.perf_counter_ns()
+            c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             o = core.step(plant.p, plant.v, plant.R, plant.Om, xi_c, True)
             times[name][k] = (time.perf_counter_ns() - t0) * 1e-3
+            cpu[name][k] = (time.thread_time_ns() - c0) * 1e-3
             outs[name] = (o.thrust.copy(), o.tilt.copy(), o.feedback_world.copy())
             if name == "clarabel" and not o.diag.saturation_feasible:
-                counts["saturation_infeasible_clarabel"] += 1
+                counts["saturation_failed_clarabel"] += 1
         d = cores["fast"].diag
+        sat_active[k] = d.saturation_active
         counts["interaction_active"] += d.interaction_active
         counts["saturation_active"] += d.saturation_active
         if compare:
-            a, b = outs["fast"], outs["clarabel"]
-            worst = max(worst, *(float(np.abs(x - y).max()) for x, y in zip(a, b, strict=True)))
+            for name in REFERENCES:
+                a, b = outs["fast"], outs[name]
+                worst[name] = max(worst[name], *(float(np.abs(x - y).max()) for x, y in zip(a, b, strict=True)))
         w = cores["fast"].alloc.rotors_to_wrench(outs["fast"][0], outs["fast"][1])
         for _ in range(5):
             plant.step(w, 0.001)
     res = {"steps": steps, "max_abs_difference": worst if compare else None, **counts}
     for name, t in times.items():
-        t = t[10:]  # drop warm-up
+        t, c, sa = t[10:], cpu[name][10:], sat_active[10:]  # drop warm-up
         res[name] = {"p50_us": float(np.percentile(t, 50)), "p99_us": float(np.percentile(t, 99)),
-                     "max_us": float(t.max()), "mean_us": float(t.mean())}
+                     "max_us": float(t.max()), "mean_us": float(t.mean()),
+                     "cpu_p50_us": float(np.percentile(c, 50)), "cpu_p99_us": float(np.percentile(c, 99)),
+                     "cpu_p99_us_saturation_inactive": float(np.percentile(c[~sa], 99)),
+                     "cpu_p50_us_saturation_active": float(np.percentile(c[sa], 50)) if sa.any() else None}
     return res
 
 
@@ -93,18 +108,26 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     steps = args.steps or (2000 if args.quick else 10000)
     res = run(steps, compare=not args.no_compare)
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"AerialCore.step over {steps} steps (interaction active {res['interaction_active']}, "
           f"saturation active {res['saturation_active']})")
-    print(f"{'path':<10} {'p50 [us]':>10} {'p99 [us]':>10} {'max [us]':>10}")
-    for name in ("fast", "clarabel"):
+    print(f"{'path':<10} {'p50 [us]':>10} {'p99 [us]':>10} {'max [us]':>10} {'cpu p50':>10} {'cpu p99':>10}")
+    for name in ("fast", *REFERENCES):
         if name in res:
             r = res[name]
-            print(f"{name:<10} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} {r['max_us']:>10.1f}")
+            print(f"{name:<10} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} {r['max_us']:>10.1f} "
+                  f"{r['cpu_p50_us']:>10.1f} {r['cpu_p99_us']:>10.1f}")
+    for name in ("fast", *REFERENCES):
+        if name in res and res[name]["cpu_p50_us_saturation_active"] is not None:
+            r = res[name]
+            print(f"{name:<10} cpu p99 with stage 2 inactive {r['cpu_p99_us_saturation_inactive']:.1f} us, "
+                  f"cpu p50 of stage-2-active steps {r['cpu_p50_us_saturation_active']:.1f} us")
     ok = True
     if res["max_abs_difference"] is not None:
-        ok = res["max_abs_difference"] <= 1e-6
-        print(f"max |fast - clarabel| over thrust/tilt/feedback: {res['max_abs_difference']:.2e} "
-              f"({'OK' if ok else 'MISMATCH'} at 1e-6)")
+        for name, diff in res["max_abs_difference"].items():
+            good = diff <= 1e-6
+            ok = ok and (good or name == "clarabel")  # clarabel: IPM accuracy, reported not enforced
+            print(f"max |fast - {name}| over thrust/tilt/feedback: {diff:.2e} ({'OK' if good else 'DIFF'} at 1e-6)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=2))
     return 0 if ok else 1

@@ -56,7 +56,8 @@ class MasterStation:
         self.signals = signals
         self.config_hash = config_hash
         self.inbox = link.inbox("wrench")
-        self._cmd_every = max(1, round(params.rate_hz / params.command_rate_hz))
+        self._cmd_period_ns = round(1e9 / params.command_rate_hz)
+        self._next_cmd_ns = 0
         self._status_every = max(1, round(params.rate_hz / params.status_rate_hz))
         self._k = 0
         self._t0_ns: int | None = None
@@ -87,6 +88,7 @@ class MasterStation:
         now = self.clock.now_ns()
         if self._t0_ns is None:
             self._t0_ns = now
+            self._next_cmd_ns = now + self._cmd_period_ns - round(1e9 / self.params.rate_hz)
         self._k += 1
         rx = self.inbox.take()
         if rx is not None:
@@ -106,7 +108,8 @@ class MasterStation:
         out = self.core.step(js, self._fb, age, engage=req.engage, mode=req.mode)
         self.out = out
         self.device.write_torque(out.tau)
-        if self._k % self._cmd_every == 0:
+        if now >= self._next_cmd_ns:  # by clock time: an overrunning loop still commands at the rate
+            self._next_cmd_ns = max(self._next_cmd_ns + self._cmd_period_ns, now - self._cmd_period_ns)
             self.link.send("twist", TwistCommand(engaged=out.state == ENGAGED, mode=out.mode,
                                                  xi_world=tuple(out.xi_c.tolist())), now)
         self._watch(out, js, now)

@@ -33,9 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from aerial_station.backends.px4_config import load_signing_key
 from aerial_station.vehicle import load_vehicle
 from sim_backend import px4_emulator_streams as streams
-from sim_backend.px4_emulator_autopilot import (
-    Autopilot,
-)
+from sim_backend.px4_emulator_autopilot import Autopilot
 from sim_backend.px4_emulator_handlers import MessageHandlers
 from sim_backend.vehicle_config import VehicleSimConfig
 from sim_backend.vehicle_sim import VehicleSim

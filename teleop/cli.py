@@ -23,7 +23,8 @@ ENTRY_POINT_GROUP = "omniteleop.commands"
 
 def _add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "peer") -> None:
     g = p.add_argument_group("zenoh")
-    g.add_argument("--zenoh-config", metavar="JSON5", help="zenoh config file (deploy/zenoh/*.json5)")
+    g.add_argument("--zenoh-config", "--config", dest="zenoh_config", metavar="JSON5",
+                   help="zenoh config file (deploy/zenoh/*.json5)")
     g.add_argument("--mode", choices=("peer", "client", "router"), help=f"node mode (default {default_mode})")
     g.add_argument("--connect", action="append", default=[], metavar="EP",
                    help="endpoint, e.g. tcp/10.0.0.2:7447")

@@ -229,8 +229,14 @@ def dump_toml(obj: Any, header: str = "") -> str:
             if dataclasses.is_dataclass(v):
                 table(v, sub)
             elif isinstance(v, dict):
-                lines.extend(["", f"[{sub}]  # {f.metadata.get('doc', '')}"])
-                lines.extend(f"{k} = {_toml_value(x)}" for k, x in v.items())
+                plain(v, sub, f.metadata.get("doc", ""))
+
+    def plain(d: dict, name: str, note: str = "") -> None:
+        lines.extend(["", f"[{name}]" + (f"  # {note}" if note else "")])
+        lines.extend(f"{k} = {_toml_value(x)}" for k, x in d.items() if not isinstance(x, dict))
+        for k, x in d.items():
+            if isinstance(x, dict):
+                plain(x, f"{name}.{k}")
 
     table(obj, "")
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -82,10 +82,19 @@ class Monitor:
         self.transport.close()
 
 
+def raise_priority() -> None:
+    """Child pre-exec: control loops get a higher scheduling priority where allowed (root / CAP_SYS_NICE),
+    as a deployment gives them (systemd Nice= / CPUSchedulingPolicy=); otherwise nothing changes."""
+    try:
+        os.nice(-10)
+    except OSError:
+        pass
+
+
 def _spawn(args: list[str], log: Path) -> subprocess.Popen:
     fh = open(log, "w")  # noqa: SIM115 - closed when the process ends (kept by Popen)
     return subprocess.Popen([sys.executable, "-m", *args], stdout=fh, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=raise_priority)
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:

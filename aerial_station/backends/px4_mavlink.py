@@ -5,7 +5,8 @@ requests and the mode/arm transitions; the station's 200 Hz loop calls ``read_st
 the latest snapshot) and ``write_command()`` (one UDP datagram under a lock). Neither blocks.
 
 Setpoints. ``thrust_body``: SET_ATTITUDE_TARGET carrying the desired attitude (set with
-:meth:`set_attitude_target`; until then the attitude measured at the first ``write_command``) and
+:meth:`set_attitude_target`; until then the attitude measured at ``engage()`` / the first healthy
+``write_command``) and
 the 3-D thrust of ``Allocation.rotors_to_wrench(cmd)`` in FRD, normalised by n_r T_max; tilts go
 to the pluggable :mod:`tilt_actuator`. ``actuator_controls``: SET_ACTUATOR_CONTROL_TARGET, rotor
 group T_i / T_max, tilt group tilt_i / tilt_range (firmware that honours it; stock PX4 >= 1.14
@@ -15,7 +16,6 @@ ignores it). Engaging and exiting are non-blocking; see docs/px4.md.
 from __future__ import annotations
 
 import os
-import queue
 import threading
 import time
 from collections import deque
@@ -107,7 +107,7 @@ class Px4Link:
             self.conn.setup_signing(load_signing_key(c.signing_key_file), sign_outgoing=True)
         self._lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._events: queue.SimpleQueue[Px4Event] = queue.SimpleQueue()
+        self._events: deque[Px4Event] = deque(maxlen=1000)  # thread-safe append / popleft
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="px4-mavlink", daemon=True)
         self._st = Px4Status()
@@ -161,14 +161,14 @@ class Px4Link:
             self.event("error", f"send {msg.get_type()}: {exc!r}")
 
     def event(self, kind: str, text: str) -> None:
-        self._events.put(Px4Event(self._clock(), kind, text))
+        self._events.append(Px4Event(self._clock(), kind, text))
 
     def drain_events(self) -> list[Px4Event]:
         out = []
         while True:
             try:
-                out.append(self._events.get_nowait())
-            except queue.Empty:
+                out.append(self._events.popleft())
+            except IndexError:
                 return out
 
     # ---- getters ----------------------------------------------------------------------------------
@@ -256,8 +256,8 @@ class Px4Link:
 
     def flush_transitions(self, timeout: float) -> None:
         """Wait (bounded) until pending transitions have been sent at least once."""
-        end = self._clock() + timeout
-        while self._clock() < end:
+        end = time.monotonic() + timeout  # wall time: also bounded under a test clock
+        while time.monotonic() < end and self._thread.is_alive():
             with self._lock:
                 if all(t.attempts > 0 for t in self._transitions):
                     return
@@ -500,7 +500,10 @@ class Px4MavlinkBackend:
         self._clock = clock
         self._max_total = self.vehicle.n_rotors * self.vehicle.T_max
         self._lock = threading.Lock()
-        self._R_d: np.ndarray | None = None
+        self._R_d: np.ndarray | None = None  # desired attitude for thrust_body
+        self._R_d_user = False  # True once set_attitude_target() was called
+        self.rejected_commands = 0
+        self._rejecting = False
         self._last_cmd = ActuatorCommand(np.zeros(self.vehicle.n_rotors), np.zeros(self.vehicle.n_rotors))
         self._sent_times: deque[float] = deque(maxlen=400)
         self._streaming = True  # False after hold(): setpoints are dropped until engage()
@@ -524,8 +527,12 @@ class Px4MavlinkBackend:
         tilt = np.asarray(cmd.tilt, dtype=float)
         n = self.vehicle.n_rotors
         if thrust.shape != (n,) or tilt.shape != (n,) or not mp.all_finite(thrust, tilt):
-            self.link.event("rejected", "non-finite or mis-shaped ActuatorCommand dropped")
+            self.rejected_commands += 1
+            if not self._rejecting:  # warn on the change, not every cycle
+                self._rejecting = True
+                self.link.event("rejected", "non-finite or mis-shaped ActuatorCommand dropped")
             return
+        self._rejecting = False
         thrust = np.clip(thrust, self.vehicle.T_min, self.vehicle.T_max)
         now = self._clock()
         with self._lock:
@@ -533,9 +540,13 @@ class Px4MavlinkBackend:
             if not self._streaming:
                 return
             self._sent_times.append(now)
-            if self._R_d is None:
-                self._R_d = self.link.snapshot().R_world_body
             R_d = self._R_d
+        if R_d is None:  # no desired attitude yet: latch the measured one (only from a healthy state)
+            st = self.link.snapshot()
+            R_d = st.R_world_body
+            if st.healthy:
+                with self._lock:
+                    self._R_d = R_d
         self._tilt.write(tilt)
         if self.config.setpoint_interface == "thrust_body":
             self._send_thrust_body(thrust, tilt, R_d, now)
@@ -552,11 +563,12 @@ class Px4MavlinkBackend:
                     return
                 self._streaming = False
                 was_engaged, self._engaged = self._engaged, False
-            self.link.cancel("arming")  # a pending arm from engage() must not fire after hold()
+            self.link.cancel("arming")  # a pending arm / OFFBOARD from engage() must not fire later
+            self.link.cancel("mode")
             action = self.config.exit_action
             in_offboard = self.link.status().main_mode == mp.MAIN_OFFBOARD
             if not (was_engaged or in_offboard):
-                self.link.cancel("mode")  # never engaged: leave the pilot's mode alone
+                pass  # never engaged: leave the pilot's mode alone
             elif action == "hold":
                 self.link.request_mode(mp.MAIN_AUTO, mp.SUB_AUTO_LOITER)
             elif action == "land":
@@ -589,7 +601,7 @@ class Px4MavlinkBackend:
         R = np.asarray(R_world_body_d, dtype=float)
         if R.shape == (3, 3) and mp.all_finite(R):
             with self._lock:
-                self._R_d = R.copy()
+                self._R_d, self._R_d_user = R.copy(), True
 
     def engage(self, arm: bool = False) -> None:
         """Resume streaming, then OFFBOARD once the stream is > 1 s old; then arm if asked."""
@@ -598,6 +610,8 @@ class Px4MavlinkBackend:
                 self._sent_times.clear()
             self._streaming = True
             self._engaged = True
+            if not self._R_d_user:
+                self._R_d = None  # re-latch the attitude measured now
         self.link.request_mode(mp.MAIN_OFFBOARD, 0, wait_for_stream=True)
         if arm:
             self.link.request_arm(True)

@@ -9,9 +9,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from aerial_station.backends.px4_config import Px4Config
 from aerial_station.config import AerialConfig
 from master_station.config import MasterConfig
-from teleop.config import dump_toml
+from teleop.config import dump_toml, to_dict
 
 HERE = Path(__file__).parent
 HEADER = ("omniteleop {role} station configuration; every key has its default (paper values where the\n"
@@ -20,8 +21,7 @@ HEADER = ("omniteleop {role} station configuration; every key has its default (p
 
 
 def render() -> dict[str, str]:
-    aerial = AerialConfig(sim={"scenario": "push_and_slide"},
-                          px4={"url": "udpin:0.0.0.0:14540", "setpoint_interface": "thrust_body"})
+    aerial = AerialConfig(sim={"scenario": "push_and_slide"}, px4=to_dict(Px4Config()))
     return {"aerial.toml": dump_toml(aerial, HEADER.format(role="aerial")),
             "master.toml": dump_toml(MasterConfig(), HEADER.format(role="master"))}
 

@@ -46,22 +46,35 @@ def test_velocity_command_is_tracked_within_bounds():
     assert np.all(np.abs(core.diag.e_p) < 0.025)  # inside the interaction bound
 
 
-def test_blocked_motion_feeds_back_against_command():
-    """A stiff wall at x = 0.05 blocks +x motion: feedback points -x (paper Sec. IV.C)."""
-    core, rb = AerialCore(V), RigidBody(V.mass, V.inertia)
+def push_into_wall(saturation_filter: bool, steps: int = 600):
+    params = dataclasses.replace(AerialCoreParams(), saturation_filter_enabled=saturation_filter)
+    core, rb = AerialCore(V, params), RigidBody(V.mass, V.inertia)
     xi_c = np.array([0.3, 0, 0, 0, 0, 0])
-    fbx = []
-    for _ in range(600):
+    fbx, margins = [], []
+    for _ in range(steps):
         out = core.step(rb.p, rb.v, rb.R, rb.Om, xi_c, True)
         w = core.alloc.rotors_to_wrench(out.thrust, out.tilt)
         for _ in range(4):
-            pen = rb.p[0] - 0.05
+            pen = rb.p[0] - 0.05  # stiff, damped wall at x = 0.05 m
             rb.f_ext = np.array([-(4000.0 * pen + 200.0 * rb.v[0]) if pen > 0 else 0.0, 0, 0])
             rb.step(w, core.dt / 4)
         fbx.append(out.feedback_world[0])
+        margins.append(out.diag.thrust_margin)
+    return core, rb, np.array(fbx), np.array(margins)
+
+
+def test_blocked_motion_feeds_back_against_command():
+    """A wall blocks +x motion: feedback points -x (paper Sec. IV.C) and no rotor exceeds T_max."""
+    core, rb, fbx, margins = push_into_wall(True)
     assert rb.p[0] < 0.06
     assert np.mean(fbx[-200:]) < -0.5  # sustained -x feedback while pushing into the wall
-    assert np.all(core.out.thrust <= V.T_max)
+    assert margins.min() >= 0.0  # allocation never asked for more than T_max
+    assert abs(core.desired.p_d[0] - rb.p[0]) < 0.3  # loose bounds, but the desired pose stays bounded
+
+
+def test_without_saturation_filter_thrust_limit_is_violated():
+    _, _, _, margins = push_into_wall(False, steps=200)
+    assert margins.min() < 0.0
 
 
 # at 90 deg pitch the default vehicle needs 10.5 N on rotors 2 and 5 (min-norm allocation) > T_max, so

@@ -49,10 +49,12 @@ def test_paper_filter_satisfies_cbf_and_kkt():
 def test_guarded_filter_kkt_and_discrete_bound():
     rng = np.random.default_rng(1)
     f = SaturationFilter()
+    n_resid = 0
     for _ in range(1000):
         jerk_nom, A, T = random_case(rng)
         r = f.solve(jerk_nom, A, T, V.T_max)
         assert r.feasible
+        assert r.guard_violation < 1e-3
         m = r.n_constraints
         f.constraints(A, T, V.T_max)  # refresh the paper rows (the no-QP shortcut does not fill them)
         C, d = f.C_all[:m], f.d_all[:m]
@@ -62,7 +64,9 @@ def test_guarded_filter_kkt_and_discrete_bound():
         Tn = T + f.params.dt * (A @ r.jerk)
         TT = np.sum(T * T, axis=1)
         r_disk = np.sqrt(TT + min(f.params.alpha_T * f.params.dt, 1.0) * (V.T_max**2 - TT))
-        assert np.all(np.linalg.norm(Tn, axis=1) <= r_disk + 1e-3)  # discrete CBF disk, small cut residual
+        assert np.all(np.linalg.norm(Tn, axis=1) <= r_disk + max(r.guard_violation, 0.0) + 1e-9)
+        n_resid += r.guard_violation > 0
+    assert n_resid <= 10  # the cut budget is almost never exhausted
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "daqp"])
@@ -71,14 +75,19 @@ def test_fast_path_equals_qpsolvers(solver):
     for guard in (0, 8):
         fast = SaturationFilter(SaturationFilterParams(guard_cuts=guard))
         slow = SaturationFilter(SaturationFilterParams(guard_cuts=guard, solver=solver))
+        n_fail = 0
         for _ in range(200):
             jerk_nom, A, T = random_case(rng)
             a = fast.solve(jerk_nom, A, T, V.T_max).jerk.copy()
             b = slow.solve(jerk_nom, A, T, V.T_max)
-            assert b.feasible
+            if not b.feasible:  # clarabel occasionally stops with InsufficientProgress: flagged, finite
+                assert solver == "clarabel" and np.all(np.isfinite(b.jerk))
+                n_fail += 1
+                continue
             # paper QP: the same minimiser; guarded: cut sequences may differ within the cut residual
             tol = 1e-6 if guard == 0 else 1e-3
             assert np.allclose(a, b.jerk, atol=tol * (1 + np.abs(jerk_nom).max()))
+        assert n_fail <= 4
 
 
 def test_at_or_over_limit_demands_strict_decrease():
@@ -128,7 +137,7 @@ def test_double_integrator_push_keeps_thrust_bounded():
         dxi = dxi + dt * r.jerk
         xi = xi + dt * dxi
         worst = max(worst, np.linalg.norm(A @ dxi + b, axis=1).max())
-    assert worst <= V.T_max + 1e-3
+    assert worst <= V.T_max + 1e-9
     assert worst > 0.9 * V.T_max  # it really was pushed to the limit
     # without the filter the same push saturates immediately
     jerk_0 = nominal_jerk(xi_1, np.zeros(6), np.zeros(6), dt, dt)

@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[2]
 ZENOH_DIR = REPO / "deploy" / "zenoh"
 MAKE_CERTS = REPO / "deploy" / "certs" / "make_certs.sh"
 CMD, FEEDBACK = "omniteleop/v1/cmd/twist", "omniteleop/v1/feedback/wrench"
+pytestmark = pytest.mark.integration
 SETTLE_S = 3.0  # > two connect retries (zenoh retries every 1 s at first)
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from teleop import logtools
-from teleop.demo import Monitor, free_port
+from teleop.demo import Monitor, free_port, raise_priority
 
 
 class StationPair:
@@ -27,13 +27,15 @@ class StationPair:
             [sys.executable, "-m", "aerial_station.cli", "--backend", "sim", "--scenario", scenario,
              "--vehicle-id", vehicle_id, "--listen", self.ep, "--record", str(out / "aerial.mcap"),
              "--duration", "60", *aerial_args],
-            stdout=open(out / "aerial.log", "w"), stderr=subprocess.STDOUT, env=env)  # noqa: SIM115
+            stdout=open(out / "aerial.log", "w"), stderr=subprocess.STDOUT, env=env,
+            preexec_fn=raise_priority)  # noqa: SIM115
         time.sleep(0.3)
         self.master = subprocess.Popen(
             [sys.executable, "-m", "master_station.cli", "--device", "sim", "--operator", operator,
              "--vehicle-id", vehicle_id, "--connect", self.ep, "--record", str(out / "master.mcap"),
              *master_args],
-            stdout=open(out / "master.log", "w"), stderr=subprocess.STDOUT, env=env)  # noqa: SIM115
+            stdout=open(out / "master.log", "w"), stderr=subprocess.STDOUT, env=env,
+            preexec_fn=raise_priority)  # noqa: SIM115
         self.monitor = Monitor(self.ep, vehicle_id)
 
     def status(self, role: str):
