@@ -86,7 +86,7 @@ class AerialCore:
         self._xi_c = np.zeros(6)
         self._w_cmd = np.zeros(6)
         self._w_applied = np.zeros(6)
-        self.diag = Diagnostics()
+        self.diag = Diagnostics(e_p=self.ctrl.e_p, e_R=self.ctrl.e_R)  # views of the controller's errors
         hover = self.alloc.wrench_to_rotors(np.array([0.0, 0.0, vehicle.mass * GRAVITY, 0.0, 0.0, 0.0]))
         self.out = CoreOutput(
             thrust=hover[0].copy(), tilt=hover[1].copy(), wrench_body=np.zeros(6),
@@ -150,8 +150,6 @@ class AerialCore:
         # controller at the current desired state: w0, G (eq. 2) and A_i, b_i (eq. 4)
         xd, dxd = ds.xi_d, ds.dxi_d
         w, w0, G = self.ctrl.compute(p, v, R, omega, ds.p_d, xd[:3], ds.R_d, xd[3:], dxd[:3], dxd[3:])
-        d.e_p[:] = self.ctrl.e_p
-        d.e_R[:] = self.ctrl.e_R
         Bp = self.alloc.B_pinv  # rows (2i, 2i+1) = E_i B^+, so 2-D products fill the (n_r, 2, .) views
         np.matmul(Bp, G, out=self._A2)
         np.matmul(Bp, w0, out=self._b2)

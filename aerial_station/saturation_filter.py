@@ -190,7 +190,10 @@ class SaturationFilter:
         p = self.params
         Aj = (A.reshape(2 * self.n, 6) @ jerk_nom).tolist()
         Tl = T.ravel().tolist()
-        Tm2 = np.broadcast_to(np.square(T_max), (self.n,)).tolist()
+        if isinstance(T_max, float | int):
+            Tm2 = [float(T_max) * float(T_max)] * self.n
+        else:
+            Tm2 = np.broadcast_to(np.square(T_max), (self.n,)).tolist()
         a_T, g_T, hf, dt = p.alpha_T, p.gamma_T, p.h_floor, p.dt
         k = min(a_T * dt, 1.0)
         for i in range(self.n):
