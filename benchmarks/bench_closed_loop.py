@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  master tick (1 kHz)    p50 {r['master_tick_us']['p50']:7.1f} us  p99 {r['master_tick_us']['p99']:7.1f} us"
           "  (core + arm sim)")
     a = r["aerial_period_plus_physics_us"]
-    print(f"  aerial 5 ms period     p50 {a['p50']:7.1f} us  p99 {a['p99']:7.1f} us  (station + core + 5 physics steps)")
+    print(f"  aerial 5 ms period     p50 {a['p50']:7.1f} us  p99 {a['p99']:7.1f} us"
+          "  (station + core + 5 physics steps)")
     print(f"  master share of CPU    {100 * r['master_share']:5.1f} %")
     if args.out:
         with open(args.out, "w") as fh:
