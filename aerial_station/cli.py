@@ -68,16 +68,7 @@ def run(*, conf, make_backend, backend_name: str, zconf, record: str | None, dur
               f"commands rejected: {station.inbox.stats}", flush=True)
         return 0 if not reason.startswith("error") else 1
     finally:
-        if station is not None:
-            station.shutdown("process exit")
-        try:
-            backend.close()
-        except Exception:  # noqa: BLE001 - the stop path never raises
-            pass
-        if recorder is not None:
-            recorder.close()
-        if transport is not None:
-            transport.close()
+        sr.shutdown(station, backend, recorder, transport)
 
 
 if __name__ == "__main__":

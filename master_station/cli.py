@@ -85,16 +85,7 @@ def run(*, conf, make_device, device_name: str, profile: dict, interactive: bool
         print(f"teleop-master: stopping ({reason})", flush=True)
         return 0 if not reason.startswith("error") else 1
     finally:
-        if station is not None:
-            station.shutdown("process exit")
-        try:
-            device.close()
-        except Exception:  # noqa: BLE001 - the stop path never raises
-            pass
-        if recorder is not None:
-            recorder.close()
-        if transport is not None:
-            transport.close()
+        sr.shutdown(station, device, recorder, transport)
 
 
 if __name__ == "__main__":

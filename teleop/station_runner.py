@@ -126,6 +126,19 @@ def run_loop(step: Callable[[], None], clock: Any, stop: StopFlag, *, duration_s
     return reason
 
 
+def shutdown(station: Any, hardware: Any, recorder: Any, transport: Any) -> None:
+    """The exit path, in order: station safe state (backend hold / device zero torque, peer told), hardware
+    closed, recording finalised, Zenoh session closed. Never raises."""
+    for step in (lambda: station.shutdown("process exit") if station is not None else None,
+                 lambda: hardware.close(),
+                 lambda: recorder.close() if recorder is not None else None,
+                 lambda: transport.close() if transport is not None else None):
+        try:
+            step()
+        except Exception as exc:  # noqa: BLE001 - the stop path never raises
+            print(f"shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+
 def fail(msg: str) -> int:
     print(msg, file=sys.stderr)
     return 2
