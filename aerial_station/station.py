@@ -5,6 +5,10 @@ State machine (DESIGN.md section 6):
     IDLE     hovering, holding the pose anchored at start / at the last disengage; xi_c = 0.
              -> ENGAGED on a fresh command with ``engaged`` rising (a disengaged command must have
                 been seen first, so a restarted station never resumes teleoperation by itself).
+                A backend with the EngageableBackend capability (PX4) is engaged first: the station
+                stays IDLE ("engaging: ..." in Status.detail) through the handover (and a takeoff when
+                engaged on the ground), see :mod:`aerial_station.vehicle_session`; the backend is
+                disengaged again whenever the station leaves ENGAGED/HOLD for IDLE.
     ENGAGED  xi_c from the latest command (each engage re-anchors the desired pose at the measured pose).
              -> IDLE when the operator disengages; -> HOLD when the command is older than
                 ``command_timeout_s`` or the master's liveliness token disappears.
@@ -29,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from aerial_station.core import AerialCore
+from aerial_station.vehicle_session import VehicleSession, VehicleSessionParams
 from schemas import Event, FeedbackWrench, Status, Telemetry
 from teleop import __version__
 from teleop.config import doc
@@ -50,6 +55,8 @@ class AerialStationParams:
     telemetry_rate_hz: float = field(default=20.0, metadata=doc("Telemetry publish rate"))
     status_rate_hz: float = field(default=2.0, metadata=doc("Status publish rate"))
     fault_clear_s: float = field(default=1.0, metadata=doc("healthy time before FAULT clears to IDLE"))
+    session: VehicleSessionParams = field(default_factory=VehicleSessionParams, metadata=doc(
+        "engaging backends whose autopilot hands over control (PX4 OFFBOARD/arm); unused for sim"))
 
     def __post_init__(self) -> None:
         if not (self.rate_hz > 0 and self.command_timeout_s > 0 and self.telemetry_rate_hz > 0
@@ -84,6 +91,12 @@ class AerialStation:
         self.core_time_s = 0.0
         self.last_out = None
         self.last_state = None
+        self.session = VehicleSession(backend, params.session)
+        self.engaging = ""  # "" | "handover" | "takeoff" | "settle" (sub-phases of IDLE)
+        self._engage_t0 = 0
+        self._phase_t0 = 0
+        self._takeoff_z = 0.0
+        self._zero_feedback = False
 
     # ---- helpers ---------------------------------------------------------------------------------
     def _event(self, severity: str, code: str, text: str, now: int) -> None:
@@ -122,6 +135,8 @@ class AerialStation:
                 self.last_rtt_s = rtt
         st = self.backend.read_state()
         self.last_state = st
+        for sev, code, text in self.session.events():
+            self._event(sev, code, text, now)
         finite = bool(np.isfinite(st.p_world).all() and np.isfinite(st.v_world).all()
                       and np.isfinite(st.R_world_body).all() and np.isfinite(st.omega_body).all())
         fresh, why = self._command_fresh(now)
@@ -130,6 +145,7 @@ class AerialStation:
 
         if not (st.healthy and finite):
             self._healthy_since_ns = None
+            self.engaging = ""
             self._goto(FAULT, "backend.fault", st.fault or "non-finite vehicle state", now, "error")
             self.backend.hold()
             self._publish_feedback(None, now)
@@ -148,12 +164,22 @@ class AerialStation:
                 return
 
         if self.state == IDLE:
-            if engaged_cmd and self._armed:
-                self._goto(ENGAGED, "teleop.engaged", "operator engaged", now)
+            if self.engaging:
+                self._step_engaging(st, fresh, why, now)
+            elif engaged_cmd and self._armed:
+                if self.session.engageable:
+                    self._begin_engaging(st, now)
+                else:
+                    self._goto(ENGAGED, "teleop.engaged", "operator engaged", now)
             elif fresh and not cmd.engaged:
                 self._armed = True
         elif self.state == ENGAGED:
-            if not fresh:
+            es = self.session.status() if self.session.engageable else None
+            if es is not None and not es.ready:  # the autopilot took control back (mode switch, disarm)
+                self._armed = False
+                self._leave_to_idle("vehicle.released", f"autopilot no longer flying our setpoints: "
+                                    f"{es.detail}", now, "warning")
+            elif not fresh:
                 self._armed = False
                 code = "link.lost" if "liveliness" in why else "cmd.stale"
                 # hold the pose the vehicle is at (not a desired pose the soft CBF let run into a
@@ -161,30 +187,110 @@ class AerialStation:
                 self.core.desired.reset(st.p_world, st.R_world_body)
                 self._goto(HOLD, code, why, now, "warning")
             elif not cmd.engaged:
-                self._goto(IDLE, "teleop.disengaged", "operator disengaged", now)
+                self._leave_to_idle("teleop.disengaged", "operator disengaged", now)
         elif self.state == HOLD and fresh and not cmd.engaged:
             self._armed = True
-            self._goto(IDLE, "teleop.acknowledged", "operator disengaged after hold", now)
+            self._leave_to_idle("teleop.acknowledged", "operator disengaged after hold", now)
 
         engaged = self.state == ENGAGED
+        self._zero_feedback = False
         if engaged:
             self.core.twist_world_to_core(np.asarray(cmd.xi_world, dtype=float), out=self._xi)
         else:
             self._xi[:] = 0.0
+        if self.engaging in ("takeoff", "settle"):  # the station flies the takeoff, not the operator
+            engaged, self._zero_feedback = True, True
+            if self.engaging == "takeoff":
+                self._xi[2] = self.params.session.takeoff_speed_mps
+        elif self.session.engageable and self.state == IDLE:
+            es = self.session.status()
+            if not self.engaging or es.landed or not es.armed:
+                # not flying our setpoints (on the ground, or the autopilot holds): keep the core anchored
+                # at the measured pose with zero integrals, so nothing winds up and nothing jumps later.
+                # (A handover in the air holds the pose anchored when it began: PX4 may already fly
+                # our setpoints before its HEARTBEAT confirms OFFBOARD.)
+                self.core.reset(st.p_world, st.R_world_body)
         t0 = time.perf_counter_ns()
         out = self.core.step(st.p_world, st.v_world, st.R_world_body, st.omega_body, self._xi, engaged)
         self.core_time_s = (time.perf_counter_ns() - t0) * 1e-9
         self.last_out = out
         self._act.thrust[:] = out.thrust
         self._act.tilt[:] = out.tilt
+        self.session.set_attitude(self.core.desired.R_d)
         self.backend.write_command(self._act)
         self._publish_feedback(out, now)
         self._flag_events(out, now)
         self._periodic(now, out)
 
+    # ---- engaging an EngageableBackend (sub-phases of IDLE; see vehicle_session) -------------------
+    def _phase(self, phase: str, text: str, now: int) -> None:
+        self.engaging, self._phase_t0 = phase, now
+        self.detail = f"engaging: {text}" if phase else text
+        self._event("info", f"engage.{phase or 'idle'}", self.detail, now)
+        self._send_status(now)
+
+    def _begin_engaging(self, st: Any, now: int) -> None:
+        self._engage_t0 = now
+        self.session.last_refusal = ""
+        err = self.session.engage()
+        if err:
+            self._armed = False
+            self._event("error", "engage.failed", err, now)
+            return
+        self._phase("handover", "waiting for the autopilot to hand over control", now)
+
+    def _abort_engaging(self, code: str, text: str, now: int, severity: str = "warning") -> None:
+        self.session.disengage()
+        self.engaging = ""
+        self.detail = text
+        self._event(severity, code, f"engage aborted: {text}", now)
+        self._send_status(now)
+
+    def _step_engaging(self, st: Any, fresh: bool, why: str, now: int) -> None:
+        sp, cmd = self.params.session, self._cmd
+        if not fresh:
+            self._armed = False
+            return self._abort_engaging("link.lost" if "liveliness" in why else "cmd.stale", why, now)
+        if not cmd.engaged:
+            self._armed = True
+            return self._abort_engaging("teleop.disengaged", "operator disengaged", now, "info")
+        es = self.session.status()
+        if self.engaging == "handover":
+            if es.ready and es.landed and sp.takeoff_height_m > 0:
+                self._takeoff_z = float(st.p_world[2]) + sp.takeoff_height_m
+                self.core.reset(st.p_world, st.R_world_body)
+                self._phase("takeoff", f"climbing to z = {self._takeoff_z:.2f} m", now)
+            elif es.ready:
+                self._goto(ENGAGED, "teleop.engaged", "operator engaged (autopilot handed over)", now)
+                self.engaging = ""
+            elif now - self._engage_t0 > sp.timeout_s * 1e9:
+                self._armed = False
+                last = f"; last refusal: {self.session.last_refusal}" if self.session.last_refusal else ""
+                self._abort_engaging("engage.timeout", f"no handover within {sp.timeout_s:.0f} s "
+                                     f"({es.detail}){last}", now, "error")
+            return
+        if not es.ready:  # lost OFFBOARD / disarmed during the takeoff
+            self._armed = False
+            return self._abort_engaging("vehicle.released", f"autopilot took control back: {es.detail}", now,
+                                        "error")
+        if self.engaging == "takeoff" and self.core.desired.p_d[2] >= self._takeoff_z:
+            self._phase("settle", f"hovering at z = {self._takeoff_z:.2f} m", now)
+        elif self.engaging == "settle" and now - self._phase_t0 >= sp.settle_s * 1e9:
+            self.engaging = ""
+            # the operator starts from the pose the vehicle is at; integrals kept (no sag)
+            self.core.desired.reset(st.p_world, st.R_world_body)
+            self._goto(ENGAGED, "teleop.engaged", "operator engaged (after takeoff)", now)
+
+    def _leave_to_idle(self, code: str, text: str, now: int, severity: str = "info") -> None:
+        self.session.disengage()
+        self._goto(IDLE, code, text, now, severity)
+
     # ---- outputs ---------------------------------------------------------------------------------
     def _publish_feedback(self, out: Any, now: int) -> None:
-        if out is None:
+        if out is not None and self._zero_feedback:
+            msg = FeedbackWrench(w_world=self._fb_zero, w_interaction_world=self._fb_zero,
+                                 w_saturation_world=self._fb_zero, feasible=True)
+        elif out is None:
             msg = FeedbackWrench(w_world=self._fb_zero, w_interaction_world=self._fb_zero,
                                  w_saturation_world=self._fb_zero, feasible=False)
         else:
@@ -233,7 +339,7 @@ class AerialStation:
             "R_world_body": st.R_world_body, "omega_body": st.omega_body,
             "p_d_world": ds.p_d, "R_d": ds.R_d, "xi_c": self._xi, "T_max": self.core.vehicle.T_max,
             "rtt_s": self.last_rtt_s if self.last_rtt_s is not None else math.nan,
-            "core_time_s": self.core_time_s,
+            "core_time_s": self.core_time_s, "engaging": self.engaging,
         }
         if out is not None:
             fb, d = out.filter_feedback, out.diag

@@ -19,6 +19,7 @@ import numpy as np
 
 from master_station.core import ENGAGED, FAULT, MasterCore
 from master_station.operator_input import Request
+from master_station.passivity import PassivityController, PassivityParams
 from schemas import Event, Status, TwistCommand
 from teleop import __version__
 from teleop.config import doc
@@ -36,6 +37,9 @@ class MasterStationParams:
     command_rate_hz: float = field(default=200.0, metadata=doc("TwistCommand publish rate [Hz]"))
     status_rate_hz: float = field(default=2.0, metadata=doc("Status publish rate [Hz]"))
     signal_every: int = field(default=5, metadata=doc("record internal signals every N device periods"))
+    passivity: PassivityParams = field(default_factory=PassivityParams, metadata=doc(
+        "time-domain passivity observer/controller on the feedback port (controller off by default: "
+        "docs/network.md)"))
 
     def __post_init__(self) -> None:
         if not (self.rate_hz > 0 and 0 < self.command_rate_hz <= self.rate_hz and self.status_rate_hz > 0):
@@ -70,6 +74,19 @@ class MasterStation:
         self._prev_link: bool | None = None
         self._lost_ns = 0
         self.out = None
+        # --- passivity wiring (master_station/passivity.py): PO always, PC if params.passivity.enabled
+        pp = params.passivity
+        self.passivity = PassivityController(pp, core.params.dt) if (pp.enabled or pp.observe) else None
+        self._v_port = np.zeros(6)  # admittance twist [dp_d; R_d Om_d] in O at the start of the step
+        self._v_port_w = np.zeros(6)  # same in W
+
+    def _port_velocity(self) -> None:
+        a, R_WO = self.core.admittance, self.core.R_WO
+        v = self._v_port
+        v[:3] = a.v_d
+        np.dot(a.R_d, a.om_d, out=v[3:])
+        np.dot(R_WO, v[:3], out=self._v_port_w[:3])
+        np.dot(R_WO, v[3:], out=self._v_port_w[3:])
 
     def _event(self, severity: str, code: str, text: str, now: int) -> None:
         self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)
@@ -105,7 +122,14 @@ class MasterStation:
             self.core.home()
         js = self.device.read_state()
         age = self.feedback_age_s(now)
-        out = self.core.step(js, self._fb, age, engage=req.engage, mode=req.mode)
+        fb = self._fb
+        pc = self.passivity
+        if pc is not None:  # --- passivity wiring: damp the port wrench, then book what was applied
+            self._port_velocity()
+            fb = pc.damp(fb, self._v_port_w, self.core.params.feedback.gain * self.core.feedback.scale)
+        out = self.core.step(js, fb, age, engage=req.engage, mode=req.mode)
+        if pc is not None:
+            pc.observe(out.w_feedback if out.state == ENGAGED else None, self._v_port)
         self.out = out
         self.device.write_torque(out.tau)
         if now >= self._next_cmd_ns:  # by clock time: an overrunning loop still commands at the rate
@@ -151,7 +175,15 @@ class MasterStation:
                 "w_feedback": out.w_feedback, "w_feedback_rx_world": self._fb, "e_ee": out.e_ee,
                 "p_ee": out.p_ee, "feedback_scale": out.feedback_scale,
                 "feedback_age_s": age if math.isfinite(age) else -1.0,
-                "rtt_s": self.last_rtt_s if self.last_rtt_s is not None else math.nan}
+                "rtt_s": self.last_rtt_s if self.last_rtt_s is not None else math.nan,
+                **self._passivity_signals()}
+
+    def _passivity_signals(self) -> dict[str, Any]:
+        pc = self.passivity
+        if pc is None:
+            return {}
+        return {"passivity_energy": pc.energy, "passivity_alpha": pc.alpha, "passivity_dissipated": pc.dissipated,
+                "v_port": self._v_port}
 
     def shutdown(self, reason: str = "shutdown") -> None:
         """Device to zero-torque safe state, tell the peer. Never raises."""

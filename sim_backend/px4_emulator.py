@@ -11,7 +11,10 @@ is :mod:`px4_emulator_autopilot`, message handling :mod:`px4_emulator_handlers`,
 :mod:`px4_emulator_streams`.
 
 Physics: ``VehicleSim`` stepped at its physics rate in lockstep with emulator time (= PX4 boot
-time), paced by the wall clock; a flat ground at z = 0 (the sim itself has none). Peers are the
+time), paced by the wall clock; a flat ground at z = 0 (the sim itself has none) on which the body
+origin rests ``gear_height`` high. ``--scenario NAME`` hosts a scenario's ``[sim]`` (mismatch, sensors,
+seed) and ``[world]`` (walls, floor, objects, contact): the vehicle boots landed below the scenario's
+``p0_world`` and must take off to reach it (docs/px4.md). Peers are the
 addresses that sent a valid MAVLink packet (plus ``--remote``); datagrams that hold no valid
 packet are ignored and counted (reported in SYS_STATUS.errors_comm).
 """
@@ -19,6 +22,7 @@ packet are ignored and counted (reported in SYS_STATUS.errors_comm).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import select
@@ -35,8 +39,9 @@ from aerial_station.vehicle import load_vehicle
 from sim_backend import px4_emulator_streams as streams
 from sim_backend.px4_emulator_autopilot import Autopilot
 from sim_backend.px4_emulator_handlers import MessageHandlers
-from sim_backend.vehicle_config import VehicleSimConfig
+from sim_backend.vehicle_config import VehicleSimConfig, load_sim_config
 from sim_backend.vehicle_sim import VehicleSim
+from sim_backend.world_config import load_world_config
 from teleop.config import doc
 
 M = mavlink2
@@ -56,6 +61,32 @@ class EmulatorConfig:
     tilt_range: float = field(default=math.pi / 2, metadata=doc("tilt at full-scale actuator control [rad]"))
     signing_key_file: str = field(default="", metadata=doc("MAVLink 2 signing key; empty: unsigned"))
     duration: float = field(default=0.0, metadata=doc("stop after this long [s]; 0: run until killed"))
+    scenario: str = field(default="", metadata=doc(
+        "scenario name or TOML whose [sim] and [world] to host (boots landed below its p0_world); empty: none"))
+    gear_height: float = field(default=math.nan, metadata=doc(
+        "height of the body origin above the ground when landed [m]; NaN: 0, or 0.25 with a scenario "
+        "(rotor guards and tool tip clear its floor)"))
+
+    @property
+    def ground_clearance(self) -> float:
+        if math.isfinite(self.gear_height):
+            return self.gear_height
+        return 0.25 if self.scenario else 0.0
+
+
+def make_sim(config: EmulatorConfig, vehicle) -> VehicleSim:
+    """The emulated vehicle: a bare sim at the origin, or a scenario's sim + world, landed, rotors at rest."""
+    z0 = config.ground_clearance
+    if not config.scenario:
+        return VehicleSim(vehicle, VehicleSimConfig(p0_world=(0.0, 0.0, z0), start_hovering=False))
+    from sim_backend.plugin import scenario_path
+
+    path = scenario_path(config.scenario)
+    sc = load_sim_config(path)
+    yaw = sc.rpy0_deg[2]
+    sc = dataclasses.replace(sc, p0_world=(sc.p0_world[0], sc.p0_world[1], z0), rpy0_deg=(0.0, 0.0, yaw),
+                             v0_world=(0.0, 0.0, 0.0), omega0_body=(0.0, 0.0, 0.0), start_hovering=False)
+    return VehicleSim(vehicle, sc, load_world_config(path))
 
 
 class Px4Emulator(MessageHandlers):
@@ -64,10 +95,11 @@ class Px4Emulator(MessageHandlers):
     def __init__(self, config: EmulatorConfig | None = None, sim: VehicleSim | None = None):
         self.config = c = config or EmulatorConfig()
         vehicle = load_vehicle()
-        sim_cfg = VehicleSimConfig(p0_world=(0.0, 0.0, 0.0), start_hovering=False)
-        self.sim = sim or VehicleSim(vehicle, sim_cfg)
+        self.sim = sim or make_sim(c, vehicle)
+        self.ground = c.ground_clearance  # body-origin height when landed
         self.params = {"COM_OF_LOSS_T": c.com_of_loss_t, "COM_OBL_RC_ACT": c.com_obl_rc_act}
-        self.ap = Autopilot(vehicle, params=self.params, tilt_range=c.tilt_range, prearm_error=c.prearm_error)
+        self.ap = Autopilot(vehicle, params=self.params, tilt_range=c.tilt_range, prearm_error=c.prearm_error,
+                            ground_z=self.ground)
         self.max_total = vehicle.n_rotors * vehicle.T_max
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((c.bind, c.port))
@@ -155,16 +187,16 @@ class Px4Emulator(MessageHandlers):
             self.sim.write_command(self.ap.control(self.t, dt * ctrl_every, s))
         self.sim.step()
         b = self.sim.body
-        if b.p_world[2] < 0.0:  # flat ground at z = 0: no penetration, no bounce
+        if b.p_world[2] < self.ground:  # flat ground: no penetration, no bounce
             p = b.p_world.copy()
-            p[2] = 0.0
+            p[2] = self.ground
             v = b.v_world()
             R = b.R_world_body
             yaw = math.atan2(R[1, 0], R[0, 0])
             R0 = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
             b.set_state(p, R0, np.array([0.0, 0.0, 0.0]) if v[2] < 0 else v, np.zeros(3))
             self._ground_t = self.t
-        self.ap.set_landed(self.t - self._ground_t < 0.1 and b.p_world[2] < 0.02)
+        self.ap.set_landed(self.t - self._ground_t < 0.1 and b.p_world[2] < self.ground + 0.02)
 
     def _stream(self) -> None:
         s = self.sim.read_state()
@@ -200,7 +232,8 @@ class Px4Emulator(MessageHandlers):
     def run(self) -> None:
         dt = self.sim.dt
         ctrl_every = max(1, round(0.004 / dt))  # inner loop at 250 Hz
-        self._log(f"px4-emulator listening on udp {self.config.bind}:{self.port}")
+        world = f", scenario {self.config.scenario}" if self.config.scenario else ""
+        self._log(f"px4-emulator listening on udp {self.config.bind}:{self.port}{world}")
         wall0 = time.monotonic()
         k = 0
         try:
@@ -232,7 +265,7 @@ def _args_to_config(a: argparse.Namespace) -> EmulatorConfig:
     return EmulatorConfig(bind=a.bind, port=a.port, remote=a.remote, system_id=a.system_id,
                           com_of_loss_t=a.com_of_loss_t, com_obl_rc_act=a.com_obl_rc_act,
                           prearm_error=a.prearm_error, signing_key_file=a.signing_key_file,
-                          duration=a.duration)
+                          duration=a.duration, scenario=a.scenario, gear_height=a.gear_height)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -246,6 +279,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prearm-error", default=d.prearm_error, help="refuse arming with this reason")
     p.add_argument("--signing-key-file", default=d.signing_key_file)
     p.add_argument("--duration", type=float, default=d.duration)
+    p.add_argument("--scenario", default=d.scenario, help="host this scenario's [sim] + [world] (e.g. push_and_slide)")
+    p.add_argument("--gear-height", type=float, default=d.gear_height,
+                   help="body-origin height when landed [m] (default 0, or 0.25 with --scenario)")
 
 
 def register(subparsers) -> None:

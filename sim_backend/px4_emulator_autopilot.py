@@ -127,6 +127,7 @@ class Autopilot:
         if self.main == mp.MAIN_OFFBOARD and t - self._sp_t > loss_t:
             act = int(self.params["COM_OBL_RC_ACT"])
             self.statustext.append((4, f"Failsafe: offboard lost, COM_OBL_RC_ACT={act}"))
+            self.events.append(f"offboard lost: no setpoint for {t - self._sp_t:.3f} s (COM_OF_LOSS_T {loss_t:g})")
             if act in (6, 7):
                 self._set_armed(False, "offboard loss: " + ("terminate" if act == 6 else "disarm"))
                 self._enter(mp.MAIN_POSCTL, 0, "offboard loss")

@@ -3,6 +3,10 @@
 A backend exposes only what the hardware does: measured state out, actuator setpoints in.
 ``hold()`` / ``safe_stop()`` never raise. Implementations: ``sim_backend`` (simulation),
 ``aerial_station.backends.px4_mavlink`` (PX4), a real leader arm driver for ``MasterDevice``.
+
+A vehicle whose autopilot must be handed control explicitly (mode switch, arming) also implements the
+optional :class:`EngageableBackend` capability; the station discovers it with ``isinstance`` and
+otherwise treats the backend as always ready (the simulator).
 """
 
 from __future__ import annotations
@@ -54,6 +58,40 @@ class VehicleBackend(Protocol):
 
     def close(self) -> None:
         """Release resources, leaving the vehicle in its own failsafe. Never raises."""
+        ...
+
+
+@dataclass(frozen=True)
+class EngageStatus:
+    """Whether the autopilot has handed control to us (e.g. PX4: OFFBOARD confirmed and armed)."""
+
+    ready: bool = False  # our setpoints are being flown
+    armed: bool = False
+    landed: bool = True  # on the ground (or unknown and not airborne)
+    detail: str = ""  # what it is waiting for, when not ready
+
+
+@runtime_checkable
+class EngageableBackend(Protocol):
+    """Optional capability of a VehicleBackend whose autopilot must be engaged explicitly. Non-blocking."""
+
+    def engage(self, arm: bool = False) -> None:
+        """Ask the autopilot to fly our setpoints (and arm, if asked); progress via engage_status()."""
+        ...
+
+    def disengage(self) -> None:
+        """Hand control back to the autopilot's own hold; setpoints are dropped until engage(). Never raises."""
+        ...
+
+    def engage_status(self) -> EngageStatus:
+        ...
+
+    def drain_events(self) -> list:
+        """Events since the last call (objects with ``t``, ``kind``, ``text``)."""
+        ...
+
+    def set_attitude_target(self, R_world_body_d: np.ndarray) -> None:
+        """Desired attitude to send along with the next write_command() (attitude-setpoint autopilots)."""
         ...
 
 

@@ -256,10 +256,12 @@ class Px4Link:
             self._transitions = [t for t in self._transitions if self._kind(t.name) != self._kind(tr.name)]
             self._transitions.append(tr)
 
-    def cancel(self, kind: str) -> None:
-        """Drop pending transitions of ``kind`` ("mode" | "arming")."""
+    def cancel(self, kind: str) -> bool:
+        """Drop pending transitions of ``kind`` ("mode" | "arming"); True if there was one."""
         with self._lock:
+            before = len(self._transitions)
             self._transitions = [t for t in self._transitions if self._kind(t.name) != kind]
+            return len(self._transitions) != before
 
     def _step_transitions(self, now: float) -> None:
         with self._lock:

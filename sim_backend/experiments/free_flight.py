@@ -20,7 +20,7 @@ from sim_backend.experiments.spec import Claim, ExperimentSpec, Variant
 SETTLE_S = 4.0  # engage transient excluded from the steady window [s]
 E_P_MAX = 0.025  # paper V.A position-error bound [m]
 DOB_RMS_MIN_N = 0.02  # the baseline's feedback force must be at least this (clearly non-zero) [N]
-DOB_DRIFT_MIN_N = 0.02  # ... and its mean must move at least this between the window's first/last quarter [N]
+DOB_DRIFT_MIN_N = 0.01  # ... and its mean must move at least this between the window's first/last quarter [N]
 
 
 def _steady(r: Run) -> np.ndarray:

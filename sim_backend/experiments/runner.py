@@ -87,7 +87,8 @@ def run_experiment(spec: ExperimentSpec, *, short: bool = False, seed: int | Non
     duration = float(profile.get("duration_s", 10.0))
     seed_ov = (f"sim.seed={int(seed)}",) if seed is not None else ()
     runs: dict[str, Run] = {}
-    for v in spec.variants:
+    variants = [v for v in spec.variants if not (short and v.full_only)]
+    for v in variants:
         t0 = time.perf_counter()
         ls = build_lockstep(world, profile,
                             aerial_overrides=spec.aerial_overrides + v.aerial_overrides + ua,
@@ -124,7 +125,7 @@ def _record(res: ExperimentResult, world: str, op_name: str, duration: float, se
                               "sim_overrides": list(v.sim_overrides),
                               "wall_time_s": round(res.runs[v.name].wall_time_s, 2),
                               "transitions": [[round(t, 3), st, c] for t, st, c in res.runs[v.name].transitions]}
-                     for v in s.variants},
+                     for v in s.variants if v.name in res.runs},
         "metrics": res.metrics,
         "claims": {c.id: c.to_dict() for c in res.claims},
         "passed": res.passed,

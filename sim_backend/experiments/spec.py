@@ -54,6 +54,7 @@ class Variant:
     aerial_overrides: tuple[str, ...] = field(default=(), metadata=doc("aerial config key=value"))
     master_overrides: tuple[str, ...] = field(default=(), metadata=doc("master config key=value"))
     sim_overrides: tuple[str, ...] = field(default=(), metadata=doc("sim.* / world.* key=value"))
+    full_only: bool = field(default=False, metadata=doc("run in the full version only (not in CI)"))
 
 
 @dataclass(frozen=True)

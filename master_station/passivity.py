@@ -1,0 +1,102 @@
+"""Time-domain passivity observer (PO) and controller (PC) on the master's feedback port
+(Hannaford & Ryu 2002; Ryu, Kwon & Hannaford 2004 for the bilateral, delayed case).
+
+The port. The haptic channel acts on the master at the admittance (eq. 9): the feedback wrench
+w = [f; tau] is added to the operator's estimated wrench and moves the desired handle pose. Its
+conjugate port velocity is the admittance's desired twist v = [dp_d; R_d Om_d] (both in the operator
+frame O; any frame works as long as w and v are in the same one). Behind the port sits the "network":
+the network delay both ways, the aerial station (filters, eq. 29-31), the vehicle and its environment.
+
+Sign convention: power flowing *into the network* is positive,
+
+    P(k) = - w(k) . v(k)          (the network pushes the handle against its motion: P > 0, absorbed)
+    E(n) = sum_{k <= n} P(k) dt   (observed energy, the PO)
+
+The network is passive iff E(n) >= 0 for all n; E < 0 means it has generated energy (a delayed wall
+pushing the handle back harder than it was pushed, the onset of a delay-induced oscillation). Two
+one-ports are observed separately: translation (f, dp_d) and rotation (tau, R_d Om_d).
+
+The PC is a series variable damper at the port, w_out = w - alpha v, alpha >= 0. With the power of
+this step predicted from the incoming wrench, E_pred = E(n-1) - g w(n) . v(n) dt (g: the channel's
+gain on the way to the admittance), it dissipates exactly the deficit:
+
+    alpha(n) = -E_pred / (|v(n)|^2 dt)   if E_pred < 0, else 0     (capped at alpha_max)
+
+so that E(n) = E_pred + alpha |v|^2 dt = 0 while the cap does not bind. ``observe`` then books the
+power of the wrench that was really applied (after the master's own ramp and clamp), so E is exact;
+any deficit left by the cap or the clamp is dissipated in the next steps. E is reset when the port is
+open (not engaged: no feedback reaches the admittance), so passivity is enforced per engagement and a
+long session cannot bank absorbed energy to spend later.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleop.config import doc
+
+
+@dataclass(frozen=True)
+class PassivityParams:
+    enabled: bool = field(default=False, metadata=doc("run the passivity controller (the variable damper)"))
+    observe: bool = field(default=True, metadata=doc("run the passivity observer (energy in the signals)"))
+    alpha_max_t: float = field(default=200.0, metadata=doc("cap of the translational damper [N s/m]"))
+    alpha_max_r: float = field(default=2.0, metadata=doc("cap of the rotational damper [N m s/rad]"))
+    v_min: float = field(default=1e-4, metadata=doc("no damping below this port speed [m/s or rad/s]"))
+    reset_when_open: bool = field(default=True, metadata=doc("E := 0 while the port is open (not engaged)"))
+
+    def __post_init__(self) -> None:
+        if self.alpha_max_t < 0 or self.alpha_max_r < 0 or self.v_min <= 0:
+            raise ValueError("alpha_max_* must be >= 0 and v_min > 0")
+
+
+class PassivityController:
+    """PO + PC for the translational and rotational feedback ports; preallocated, no I/O."""
+
+    def __init__(self, params: PassivityParams, dt: float) -> None:
+        self.params = params
+        self.dt = float(dt)
+        self.energy = np.zeros(2)  # E [J]: translation, rotation (>= 0: passive)
+        self.alpha = np.zeros(2)  # damper gains of the last step [N s/m, N m s/rad]
+        self.dissipated = np.zeros(2)  # energy the damper took out so far [J]
+        self._alpha_max = np.array([params.alpha_max_t, params.alpha_max_r])
+        self._out = np.zeros(6)
+
+    def reset(self) -> None:
+        self.energy[:] = 0.0
+        self.alpha[:] = 0.0
+
+    def damp(self, w: np.ndarray, v: np.ndarray, gain: float = 1.0) -> np.ndarray:
+        """Wrench to hand on to the intake: w - (alpha / gain) v, so the admittance sees g w - alpha v.
+        ``w``, ``v``: port wrench and twist (6,), same frame. Returns a live buffer."""
+        out = self._out
+        out[:] = w
+        self.alpha[:] = 0.0
+        if not self.params.enabled or gain <= 0.0:
+            return out
+        dt = self.dt
+        for i, s in ((0, slice(0, 3)), (1, slice(3, 6))):
+            vs = v[s]
+            v2 = float(vs @ vs)
+            if v2 < self.params.v_min ** 2:
+                continue
+            e_pred = float(self.energy[i]) - gain * float(w[s] @ vs) * dt
+            if e_pred < 0.0:
+                a = min(-e_pred / (v2 * dt), float(self._alpha_max[i]))
+                self.alpha[i] = a
+                out[s] -= (a / gain) * vs
+        return out
+
+    def observe(self, w_applied: np.ndarray | None, v: np.ndarray) -> None:
+        """Book the power of the wrench the admittance really received this step (None: port open)."""
+        if w_applied is None:
+            if self.params.reset_when_open:
+                self.reset()
+            return
+        dt = self.dt
+        self.energy[0] -= float(w_applied[:3] @ v[:3]) * dt
+        self.energy[1] -= float(w_applied[3:] @ v[3:]) * dt
+        self.dissipated[0] += self.alpha[0] * float(v[:3] @ v[:3]) * dt
+        self.dissipated[1] += self.alpha[1] * float(v[3:] @ v[3:]) * dt

@@ -1,0 +1,176 @@
+"""The full aerial station on ``--backend px4`` against the PX4 emulator hosting push_and_slide's world,
+with the master station process: all three are separate processes on 127.0.0.1.
+
+One flight: connect -> stream -> OFFBOARD -> arm (station.session.arm) -> takeoff to the scenario's
+start height -> hover -> push on the wall (feedback -x) and slide along it -> disengage (AUTO.LOITER)
+-> engage again in the air (no takeoff, no re-arm) -> ``kill -9`` of the aerial station -> the
+emulator's offboard-loss failsafe (COM_OF_LOSS_T = 1 s, COM_OBL_RC_ACT = 0 -> POSCTL) holds the vehicle.
+
+Tolerances are generous and stated: three Python processes share a loaded 2-core machine.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aerial_station.backends import px4_mapping as mp
+from teleop import logtools
+from tests.integration.stations_harness import StationPair
+
+pytestmark = pytest.mark.integration
+
+WALL_X = 1.0  # push_and_slide: wall plane x = 1.0, tool tip at +0.40 m in B1
+TIP_X = 0.40
+START_Z = 1.2  # push_and_slide's p0_world z
+GEAR = 0.25  # emulator: body-origin height when landed with a scenario
+COM_OF_LOSS_T = 1.0
+T_MAX = 10.0
+
+# The operator: push_and_slide's motions, re-timed for a PX4 engage (handover + takeoff take ~5-8 s),
+# then a disengage and a second engage in the air.
+OPERATOR = """
+duration_s = 60.0
+[[input]]
+t = 2.0
+engage = true
+mode = "position"
+[[input]]
+t = 21.0
+engage = false
+[[input]]
+t = 24.0
+engage = true
+mode = "position"
+[hand]
+stiffness_t = 200.0
+damping_t = 8.0
+[[hand.segments]]
+kind = "hold"
+duration = 11.0
+[[hand.segments]]
+kind = "move"
+duration = 5.0
+offset = [0.05, 0.0, 0.0]
+move_time = 0.5
+[[hand.segments]]
+kind = "move"
+duration = 3.0
+offset = [0.05, 0.05, 0.0]
+move_time = 0.5
+[[hand.segments]]
+kind = "move"
+duration = 40.0
+offset = [0.0, 0.0, 0.0]
+move_time = 0.5
+"""
+
+
+def px4_station_pair(out: Path, emulator_port: int, *, operator_toml: str, extra: tuple[str, ...] = ()):
+    """StationPair with the aerial station on --backend px4 (later arguments override the harness's)."""
+    op = out / "operator.toml"
+    op.write_text(operator_toml)
+    aerial = ("--backend", "px4", "--duration", "120",
+              "--set", f'px4.url="udpout:127.0.0.1:{emulator_port}"',
+              "--set", "station.session.arm=true",
+              "--set", f"station.session.takeoff_height_m={START_Z - GEAR}", *extra)
+    return StationPair(out, operator=str(op), vehicle_id="px4itest", aerial_args=aerial)
+
+
+def flown_periods(pair: StationPair) -> tuple[list[str], dict[str, np.ndarray]]:
+    """(state, numeric signals) of every recorded aerial period that produced actuator commands."""
+    states, rows = [], []
+
+    def on(ch, msg):
+        if ch.topic == "aerial/signals":
+            d = logtools.decode(ch, msg.data)
+            if "thrust" in d:
+                states.append(str(d["state"]))
+                rows.append(d)
+
+    logtools.scan_log(pair.out / "aerial.mcap", on)
+    keys = ("p_world", "p_d_world", "thrust", "w_filt_world")
+    return states, {k: np.array([r[k] for r in rows], dtype=float) for k in keys}
+
+
+def wait_for(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not pred():
+        time.sleep(0.05)
+    return bool(pred())
+
+
+def transitions(pair: StationPair) -> list[str]:
+    with pair.monitor._lock:
+        return list(pair.monitor.events)
+
+
+def test_station_on_px4_push_slide_disengage_kill(emulator, monitor, tmp_path):
+    emu, port = emulator("--scenario", "push_and_slide", "--com-of-loss-t", str(COM_OF_LOSS_T),
+                         "--com-obl-rc-act", "0")
+    mon = monitor(port)
+    pair = px4_station_pair(tmp_path, port, operator_toml=OPERATOR)
+    try:
+        t_eng = pair.wait_state("aerial", "ENGAGED", timeout=30)
+        time.sleep(0.5)
+        t_idle = pair.wait_state("aerial", "IDLE", timeout=30)  # the operator disengages at t = 21 s
+        assert wait_for(lambda: "mode AUTO.LOITER (commanded)" in emu.text(), 3.0), emu.text()[-2000:]
+        pair.wait_state("aerial", "ENGAGED", timeout=15)  # engaged again, in the air
+        hb = mon.wait("HEARTBEAT", lambda m: mp.decode_custom_mode(m.custom_mode)[0] == mp.MAIN_OFFBOARD)
+        assert hb is not None and mp.is_armed(hb.base_mode)
+        time.sleep(1.5)
+        os.kill(pair.aerial.pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        pair.aerial.wait()
+        hb = mon.wait("HEARTBEAT", lambda m: mp.decode_custom_mode(m.custom_mode)[0] != mp.MAIN_OFFBOARD,
+                      timeout=10)
+        t_switch = time.monotonic()
+        pos = mon.wait("LOCAL_POSITION_NED", timeout=3)
+        events = transitions(pair)
+    finally:
+        pair.close()
+    log = emu.text()
+    print("\n".join(events))
+    print(f"engaged after {t_eng:.1f} s, idle after {t_idle:.1f} s more; failsafe {t_switch - t_kill:.2f} s "
+          f"after the kill")
+
+    # handover as PX4 wants it: OFFBOARD (once, by us), armed by the arm command, then LOITER on disengage
+    assert "mode OFFBOARD (commanded)" in log and "armed (arm command)" in log, log[-2000:]
+    assert log.index("mode OFFBOARD (commanded)") < log.index("armed (arm command)")
+    assert any("engage.takeoff" in e for e in events), events
+    assert sum("teleop.engaged" in e for e in events) == 2, events
+    assert log.count("armed (arm command)") == 1 and log.count("mode OFFBOARD (commanded)") == 2
+    assert sum("engage.takeoff" in e for e in events) == 1  # the second engage, in the air: no takeoff
+
+    # the offboard-loss failsafe after the SIGKILL: POSCTL, still armed, holding the height
+    assert hb is not None, log[-2000:]
+    assert mp.decode_custom_mode(hb.custom_mode) == (mp.MAIN_POSCTL, 0)
+    assert mp.is_armed(hb.base_mode)
+    assert COM_OF_LOSS_T - 0.1 <= t_switch - t_kill <= COM_OF_LOSS_T + 1.0 + 0.5  # + HEARTBEAT period + slack
+    assert "offboard loss failsafe" in log
+    age = float(log.split("offboard lost: no setpoint for ")[1].split(" s")[0])  # emulator (PX4) time
+    assert COM_OF_LOSS_T <= age <= COM_OF_LOSS_T + 0.05, age
+    assert pos is not None and abs(-pos.z - START_Z) < 0.25
+
+    # the flight, from the aerial station's recording (torn by the SIGKILL, read as far as it goes)
+    states, f = flown_periods(pair)
+    eng = np.array([s == "ENGAGED" for s in states])
+    p = f["p_world"]
+    assert eng.any()
+    i0 = int(np.argmax(eng))
+    assert abs(p[i0, 2] - START_Z) < 0.1, p[i0]  # took off to the scenario's start height, hovering
+    assert np.nanmax(f["thrust"]) <= T_MAX
+    tip_x = p[:, 0] + TIP_X  # level flight: the tip is 0.40 m ahead of the body origin
+    pressing = eng & (tip_x > WALL_X - 0.03)
+    assert pressing.sum() > 200, tip_x.max()  # > 1 s against the wall
+    fb = f["w_filt_world"][pressing]
+    assert np.median(fb[:, 0]) < -0.2, np.median(fb[:, 0])  # the operator feels the wall: -x
+    assert np.all(np.abs(fb[:, :3]).max(axis=1) < 50)
+    y_press = p[pressing, 1]
+    assert y_press.max() - y_press.min() > 0.05  # slid along the wall while pressing
+    assert np.all(p[:, 0] + TIP_X < WALL_X + 0.05)  # never through the wall
