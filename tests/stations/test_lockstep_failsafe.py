@@ -134,3 +134,26 @@ def test_replayed_and_malformed_commands_are_rejected_and_counted():
     assert ls.aerial.state == "ENGAGED"
     _, xi = _aerial(ls, "xi_c")
     assert np.abs(xi[-100:, 0]).max() < 1.0  # the replayed 5 m/s command never reached the core
+
+
+def test_saturation_solver_failure_gives_event_fallback_and_limited_commands():
+    # T_max = 6 N (hover needs 5.2 N) keeps the saturation filter busy during the push; its QP solver
+    # is made to fail. The station must flag it (Event, feasible=False) and stay finite and limited.
+    from schemas import decode
+
+    ls = build_lockstep("push_and_slide", "push_short", aerial_overrides=("vehicle.T_max=6.0",))
+    events = []
+    ls.aerial.link.tap = lambda d, stream, data, t: events.append(decode(data)) if stream == "events" else None
+
+    def broken_qp(m):
+        raise RuntimeError("injected solver failure")
+
+    ls.aerial.core.sat._qp = broken_qp
+    ls.run(6.0)
+    _, thrust = _aerial(ls, "thrust")
+    _, feasible = _aerial(ls, "feasible")
+    assert not feasible.all()  # the fallback was in use
+    assert any(e.code == "solver.fallback" for e in events)
+    assert np.all(np.isfinite(thrust)) and thrust.max() <= 6.0 + 1e-12 and thrust.min() >= 0.0
+    assert np.all(np.isfinite(ls.log.array("aerial/signals", "w_filt_world")))
+    assert ls.aerial.state == "ENGAGED"  # a failed solve is data, not a crash of the loop
