@@ -48,6 +48,10 @@ def run(*, conf, make_backend, backend_name: str, zconf, record: str | None, dur
     stop.install()
     chash = cfg.config_hash(conf)
     try:
+        core = AerialCore(conf.vehicle, conf.core)
+    except (ConfigError, ValueError) as exc:
+        return sr.fail(f"teleop-aerial: config error in [core]: {exc}")
+    try:
         backend = make_backend(conf.vehicle, dict(getattr(conf, backend_name, {}) or {}))
     except (ConfigError, ValueError, OSError) as exc:
         return sr.fail(f"teleop-aerial: backend {backend_name!r} failed to start: {exc}")
@@ -58,7 +62,7 @@ def run(*, conf, make_backend, backend_name: str, zconf, record: str | None, dur
         transport = Transport(zconf, conf.station.vehicle_id, role="aerial")
         link = ZenohLink(transport, "master", inbound=("twist",), tap=sr.link_tap(recorder, "aerial"))
         clock = WallClock(1.0 / conf.station.rate_hz)
-        station = AerialStation(conf.station, AerialCore(conf.vehicle, conf.core), backend, link, clock,
+        station = AerialStation(conf.station, core, backend, link, clock,
                                 signals=recorder.record_signals if recorder else None, config_hash=chash)
         print(f"teleop-aerial: vehicle {conf.station.vehicle_id}, backend {backend_name}, "
               f"{conf.station.rate_hz:.0f} Hz, config {chash}", flush=True)

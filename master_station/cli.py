@@ -61,6 +61,10 @@ def run(*, conf, make_device, device_name: str, profile: dict, interactive: bool
     stop.install()
     chash = cfg.config_hash(conf)
     try:
+        core = MasterCore(conf.core)
+    except (ConfigError, ValueError, OSError) as exc:
+        return sr.fail(f"teleop-master: config error in [core]: {exc}")
+    try:
         device = make_device(conf.core, dict(getattr(conf, device_name, {}) or {}), profile)
     except (ConfigError, ValueError, OSError) as exc:
         return sr.fail(f"teleop-master: device {device_name!r} failed to start: {exc}")
@@ -72,7 +76,7 @@ def run(*, conf, make_device, device_name: str, profile: dict, interactive: bool
         transport = Transport(zconf, conf.station.vehicle_id, role="master")
         link = ZenohLink(transport, "aerial", inbound=("wrench",), tap=sr.link_tap(recorder, "master"))
         clock = WallClock(1.0 / conf.station.rate_hz)
-        station = MasterStation(conf.station, MasterCore(conf.core), device, link, clock, operator,
+        station = MasterStation(conf.station, core, device, link, clock, operator,
                                 signals=recorder.record_signals if recorder else None, config_hash=chash)
         if interactive:
             print("keys: e engage, d disengage, h home, 1-4 position/attitude/full/position_yaw, q quit",

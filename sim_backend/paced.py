@@ -16,10 +16,14 @@ from teleop.protocols import ActuatorCommand, JointState, VehicleState
 
 
 class PacedVehicleSim:
-    def __init__(self, sim) -> None:
+    """``fault``: optional (kind, at_s, duration_s) injected into the sim on schedule (fault drills)."""
+
+    def __init__(self, sim, fault: tuple[str, float, float] | None = None) -> None:
         self.sim = sim
         self._t0 = time.monotonic()
         self._max_catchup_steps = 200  # after a stall, never simulate more than 0.2 s in one read
+        self._fault = fault
+        self._fault_on = False
 
     def _advance(self) -> None:
         target = time.monotonic() - self._t0
@@ -31,6 +35,15 @@ class PacedVehicleSim:
 
     def read_state(self) -> VehicleState:
         self._advance()
+        if self._fault is not None:
+            kind, at, dur = self._fault
+            on = at <= self.sim.t < at + dur
+            if on != self._fault_on:
+                if on:
+                    self.sim.inject_fault(kind)
+                else:
+                    self.sim.clear_fault()
+                self._fault_on = on
         return self.sim.read_state()
 
     def write_command(self, cmd: ActuatorCommand) -> None:

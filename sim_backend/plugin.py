@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from sim_backend.master_arm_sim import MasterArmSim, MasterArmSimParams
 from sim_backend.operator import HandParams, OperatorHand
@@ -49,6 +49,10 @@ def load_operator_profile(name: str) -> dict[str, Any]:
 class SimBackendOptions:
     scenario: str = field(default="push_and_slide", metadata=doc("scenario name or TOML path ([sim], [world])"))
     overrides: tuple[str, ...] = field(default=(), metadata=doc("sim.* / world.* key=value overrides"))
+    fault: Literal["", "nan_state", "lost", "frozen"] = field(
+        default="", metadata=doc("fault injection for tests and drills: what the backend does at fault_at_s"))
+    fault_at_s: float = field(default=0.0, metadata=doc("time after start of the injected fault [s]"))
+    fault_duration_s: float = field(default=1e9, metadata=doc("how long the injected fault lasts [s]"))
 
 
 def make_sim(vehicle, options: dict[str, Any]) -> VehicleSim:
@@ -63,7 +67,9 @@ def make_sim(vehicle, options: dict[str, Any]) -> VehicleSim:
 
 def make_vehicle_backend(vehicle, options: dict[str, Any]) -> PacedVehicleSim:
     """Wall-clock-paced vehicle sim for ``teleop-aerial --backend sim``."""
-    return PacedVehicleSim(make_sim(vehicle, options))
+    o = cfg.from_dict(SimBackendOptions, options, prefix="sim")
+    fault = (o.fault, o.fault_at_s, o.fault_duration_s) if o.fault else None
+    return PacedVehicleSim(make_sim(vehicle, options), fault=fault)
 
 
 def make_arm(core_params, options: dict[str, Any], profile: dict[str, Any] | None) -> MasterArmSim:

@@ -66,7 +66,11 @@ class MatrixParams:
     engage_s: float = field(default=2.5, metadata=doc("operator engages at this script time [s]"))
     push_s: float = field(default=6.0, metadata=doc("hand leans towards the wall this long [s]"))
     cut_at_s: float = field(default=7.5, metadata=doc("cut cells: cable cut at this script time [s]"))
-    lean_after_s: float = field(default=0.5, metadata=doc("cut cells: hand keeps pushing after restore [s]"))
+    lean_after_s: float = field(default=2.0, metadata=doc("cut cells: hand keeps pushing after restore [s]"))
+    open_timeout_ms: int = field(default=1000, metadata=doc(
+        "zenoh transport/unicast/open_timeout and accept_timeout [ms]: > 2 RTT (the open handshake); the "
+        "10 s default delays a UDP reconnect after a cut by up to 10 s (the lost InitSyn is not retried)"))
+    retry_ms: tuple[int, int] = field(default=(250, 1000), metadata=doc("zenoh connect retry: initial, max [ms]"))
     t_max: float = field(default=10.0, metadata=doc("rotor thrust limit T_max [N]"))
     e_p_max: float = field(default=0.025, metadata=doc("position error bound e_p^M per axis [m]"))
     lead_max: float = field(default=0.07, metadata=doc("bound on p_d - p along the wall normal in contact [m] "
@@ -103,6 +107,15 @@ def operator_toml(cell: Cell, p: MatrixParams) -> tuple[str, float]:
         lines += ["[[hand.segments]]", f'kind = "{kind}"', f"duration = {dur:g}", f"offset = [{off:g}, 0.0, 0.0]",
                   f"move_time = {max(mt, 0.01):g}"]
     return "\n".join(lines) + "\n", duration
+
+
+def zenoh_json5(p: MatrixParams) -> str:
+    """Station zenoh config of the matrix (peer, scouting off, deploy lease; endpoints come from the CLI)."""
+    return ("{ mode: \"peer\", scouting: { multicast: { enabled: false }, gossip: { enabled: false } },\n"
+            f"  connect: {{ retry: {{ period_init_ms: {p.retry_ms[0]}, period_max_ms: {p.retry_ms[1]}, "
+            "period_increase_factor: 2 } },\n"
+            "  transport: { link: { tx: { lease: 1000, keep_alive: 4 } },\n"
+            f"    unicast: {{ open_timeout: {p.open_timeout_ms}, accept_timeout: {p.open_timeout_ms} }} }} }}\n")
 
 
 def model_delays(imp: Impairment, n: int = 20000, period_s: float = 0.005) -> np.ndarray:
@@ -229,7 +242,9 @@ def _cut_figures(p, ts, states, a_wire, tm, f_fb, t_cut, t_restore) -> dict[str,
     i_idle = next((k for k, (_, s) in enumerate(after) if s != "HOLD"), None)
     resumed = [s for _, s in after[i_idle:]] if i_idle is not None else []
     first_resume = after[i_idle] if i_idle is not None else (float("nan"), "")
+    after_restore = rx[rx > t_restore]
     return {
+        "reconnect_s": float(after_restore[0] - t_restore) if after_restore.size else float("nan"),
         "engaged_at_cut": bool(any(s == "ENGAGED" for t, s in zip(ts, states, strict=True) if t_cut - 0.3 < t < t_cut)),
         "hold_after_last_rx_s": t_hold - last_rx, "hold_after_cut_s": t_hold - t_cut,
         "left_hold_via": first_resume[1], "left_hold_after_restore_s": float(first_resume[0]) - t_restore,
@@ -243,9 +258,13 @@ def checks(r: dict[str, Any], p: MatrixParams, sched_slack_s: float = 0.05) -> d
     rtt_late = 10.0 + 0.1 * 2 * r["delay_ms"]  # [ms] scheduling of 5 processes on the path, batching
     ow_late = 6.0 + 0.1 * r["delay_ms"]
     model_rtt, model_ow = r["model_rtt_p50_ms"], r["model_one_way_p50_ms"]
+    # early: the median of ~1500 correlated samples vs the model's 20000 (sampling error only)
+    rtt_early, ow_early = 2.0 + 0.025 * model_rtt, 1.0 + 0.025 * model_ow
     c = {
-        "rtt_matches": all(-2.0 <= r[k] - model_rtt <= rtt_late for k in ("rtt_master_p50_ms", "rtt_aerial_p50_ms")),
-        "one_way_true_matches": all(-1.0 <= r[k] - model_ow <= ow_late for k in ("up_true_p50_ms", "down_true_p50_ms")),
+        "rtt_matches": all(-rtt_early <= r[k] - model_rtt <= rtt_late
+                           for k in ("rtt_master_p50_ms", "rtt_aerial_p50_ms")),
+        "one_way_true_matches": all(-ow_early <= r[k] - model_ow <= ow_late
+                                    for k in ("up_true_p50_ms", "down_true_p50_ms")),
         "one_way_est_within_bound": all(abs(r[k] - model_ow) <= r["one_way_bound_ms"] + ow_late
                                         for k in ("up_est_p50_ms", "down_est_p50_ms")),
         "thrust_within_T_max": r["thrust_max_N"] <= p.t_max,
@@ -291,12 +310,14 @@ def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> int:
 
 def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None) -> dict[str, Any]:
     """Run one cell in fresh namespaces (removed on exit, also on errors) and analyse it."""
+    from teleop.demo import raise_priority
     from teleop.netem.topology import two_hosts
 
     p = p or MatrixParams()
     out.mkdir(parents=True, exist_ok=True)
     text, duration = operator_toml(cell, p)
     (out / "operator.toml").write_text(text)
+    (out / "zenoh.json5").write_text(zenoh_json5(p))
     vid = f"mx{cell.name.replace('.', 'p')}"
     t_cut = t_restore = None
     with two_hosts(cell.impairment(p.seed)) as net:
@@ -304,12 +325,16 @@ def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None) -> dict[str, 
         py = [sys.executable, "-m"]
         with open(out / "aerial.log", "w") as la, open(out / "master.log", "w") as lm:
             aerial = net.b.popen([*py, "aerial_station.cli", "--backend", "sim", "--scenario", "push_and_slide",
-                                  "--vehicle-id", vid, "--listen", ep, "--record", str(out / "aerial.mcap"),
-                                  "--duration", str(duration + 20)], stdout=la, stderr=subprocess.STDOUT)
+                                  "--vehicle-id", vid, "--zenoh", str(out / "zenoh.json5"), "--listen", ep,
+                                  "--record", str(out / "aerial.mcap"),
+                                  "--duration", str(duration + 20)], stdout=la, stderr=subprocess.STDOUT,
+                                 preexec_fn=raise_priority)
             _wait_line(out / "aerial.log", "teleop-aerial: vehicle", [aerial], 60)
             master = net.a.popen([*py, "master_station.cli", "--device", "sim", "--operator",
-                                  str(out / "operator.toml"), "--vehicle-id", vid, "--connect", ep,
-                                  "--record", str(out / "master.mcap")], stdout=lm, stderr=subprocess.STDOUT)
+                                  str(out / "operator.toml"), "--vehicle-id", vid, "--zenoh", str(out / "zenoh.json5"),
+                                  "--connect", ep,
+                                  "--record", str(out / "master.mcap")], stdout=lm, stderr=subprocess.STDOUT,
+                                 preexec_fn=raise_priority)
             t0 = _wait_line(out / "master.log", "teleop-master: vehicle", [aerial, master], 60)
             if cell.cut_s > 0:
                 time.sleep(max(0.0, t0 + p.cut_at_s - time.monotonic()))
@@ -338,7 +363,7 @@ def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None) -> dict[str, 
 def _cut_text(r: dict[str, Any]) -> str:
     if r["cut_s"] <= 0:
         return ""
-    return f"{r['hold_after_last_rx_s'] * 1e3:.0f} / {r['left_hold_via']}"
+    return f"{r['hold_after_last_rx_s'] * 1e3:.0f} / {r['reconnect_s']:.2f} / {r['left_hold_via'] or '-'}"
 
 
 COLUMNS = (
@@ -358,7 +383,7 @@ COLUMNS = (
                                       "e_p_max_hold_m"))),
     ("max cmd gap [ms] / spurious HOLDs", lambda r: f"{r['max_cmd_gap_ms']:.0f} / {r['spurious_holds']}"),
     ("max feedback master / aerial [N]", lambda r: f"{r['feedback_max_N']:.2f} / {r['w_filt_max_N']:.2f}"),
-    ("cut: HOLD after last rx [ms] / left HOLD to", _cut_text),
+    ("cut: HOLD after last rx [ms] / link back [s] / left HOLD to", _cut_text),
     ("ok", lambda r: "yes" if r["ok"] else "NO"),
 )
 

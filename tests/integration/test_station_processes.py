@@ -113,6 +113,29 @@ def test_injected_bad_messages_are_rejected_and_the_loop_keeps_rate(pair, tmp_pa
     assert np.median(dt) == pytest.approx(PERIOD, rel=0.2)  # the loop kept its rate
 
 
+def test_nan_backend_state_faults_and_never_resumes_by_itself(tmp_path):
+    p = StationPair(tmp_path, aerial_args=("--set", 'sim.fault="nan_state"', "--set", "sim.fault_at_s=3.5",
+                                           "--set", "sim.fault_duration_s=1.0"))
+    try:
+        p.wait_state("aerial", "ENGAGED")
+        p.wait_state("aerial", "FAULT", timeout=10.0)
+        p.wait_state("master", "IDLE", timeout=15.0)  # the script disengages at 7.5 s
+        time.sleep(2.0)
+        assert p.status("aerial").state == "IDLE"  # cleared only once healthy and disengaged
+        assert p.stop(p.master) == 0
+        assert p.stop(p.aerial) == 0
+        with p.monitor._lock:
+            events = list(p.monitor.events)
+        assert any("backend.fault" in e for e in events), events
+        ts, states = p.states("aerial")
+        i_fault = states.index("FAULT")
+        assert "ENGAGED" not in states[i_fault:]
+        t, f = p.signals("aerial")
+        assert np.all(np.isfinite(f["thrust"])) and np.nanmax(f["thrust"]) <= T_MAX
+    finally:
+        p.close()
+
+
 def test_sigterm_stops_both_cleanly_with_complete_recordings(pair):
     pair.wait_state("aerial", "ENGAGED")
     assert pair.stop(pair.master) == 0

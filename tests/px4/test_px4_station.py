@@ -1,10 +1,12 @@
-"""The full aerial station on ``--backend px4`` against the PX4 emulator hosting push_and_slide's world,
-with the master station process: all three are separate processes on 127.0.0.1.
+"""The aerial station driving an engageable backend (teleop.protocols.EngageableBackend).
 
-One flight: connect -> stream -> OFFBOARD -> arm (station.session.arm) -> takeoff to the scenario's
-start height -> hover -> push on the wall (feedback -x) and slide along it -> disengage (AUTO.LOITER)
--> engage again in the air (no takeoff, no re-arm) -> ``kill -9`` of the aerial station -> the
-emulator's offboard-loss failsafe (COM_OF_LOSS_T = 1 s, COM_OBL_RC_ACT = 0 -> POSCTL) holds the vehicle.
+First the station's engage logic under the deterministic lockstep runner with a fake autopilot (fast):
+handover, timeout, cancel, release. Then the full aerial station on ``--backend px4`` against the PX4
+emulator hosting push_and_slide's world, with the master station process: three separate processes
+on 127.0.0.1. One flight: connect -> stream -> OFFBOARD -> arm (station.session.arm) -> takeoff to the
+scenario's start height -> hover -> push on the wall (feedback -x) and slide along it -> disengage
+(AUTO.LOITER) -> engage again in the air (no takeoff, no re-arm) -> ``kill -9`` of the aerial station
+-> the emulator's offboard-loss failsafe (COM_OF_LOSS_T = 1 s, COM_OBL_RC_ACT = 0 -> POSCTL) holds it.
 
 Tolerances are generous and stated: three Python processes share a loaded 2-core machine.
 """
@@ -20,10 +22,110 @@ import numpy as np
 import pytest
 
 from aerial_station.backends import px4_mapping as mp
+from sim_backend.lockstep import build_lockstep
 from teleop import logtools
+from teleop.protocols import EngageableBackend, EngageStatus
 from tests.integration.stations_harness import StationPair
 
-pytestmark = pytest.mark.integration
+
+class FakeAutopilot:
+    """An engageable wrapper of the lockstep's VehicleSim: hands over ``delay_s`` after engage()
+    (never if None); ``release()`` takes control back, as a pilot's mode switch would."""
+
+    def __init__(self, sim, delay_s: float | None = 0.5):
+        self.sim, self.delay_s = sim, delay_s
+        self.engaged_at: float | None = None
+        self.calls: list[str] = []
+        self.R_d = None
+        self.released = False
+
+    def read_state(self):
+        return self.sim.read_state()
+
+    def write_command(self, cmd):
+        self.sim.write_command(cmd)
+
+    def hold(self):
+        self.sim.hold()
+
+    def close(self):
+        pass
+
+    def engage(self, arm=False):
+        self.calls.append(f"engage(arm={arm})")
+        self.engaged_at, self.released = self.sim.t, False
+
+    def disengage(self):
+        self.calls.append("disengage")
+        self.engaged_at = None
+
+    def release(self):
+        self.released = True
+
+    def engage_status(self):
+        ok = (self.engaged_at is not None and self.delay_s is not None and not self.released
+              and self.sim.t - self.engaged_at >= self.delay_s)
+        return EngageStatus(ready=ok, armed=True, landed=False, detail="" if ok else "waiting for OFFBOARD")
+
+    def drain_events(self):
+        return []
+
+    def set_attitude_target(self, R):
+        self.R_d = R
+
+
+def lockstep_with(fake_delay: float | None, overrides: tuple[str, ...] = ()):
+    from aerial_station.vehicle_session import VehicleSession
+
+    ls = build_lockstep("push_and_slide", "push_short", aerial_overrides=overrides)
+    fake = FakeAutopilot(ls.sim, fake_delay)
+    assert isinstance(fake, EngageableBackend)
+    ls.aerial.backend = fake
+    ls.aerial.session = VehicleSession(fake, ls.aerial.params.session)
+    return ls, fake
+
+
+def test_sim_backend_is_not_engageable_and_engages_at_once():
+    ls = build_lockstep("push_and_slide", "push_short")
+    assert not ls.aerial.session.engageable
+    ls.run(1.2)  # push_short engages at t = 1.0
+    assert ls.aerial.state == "ENGAGED" and ls.aerial.engaging == ""
+
+
+def test_handover_then_engaged_and_disengage_hands_back():
+    ls, fake = lockstep_with(0.5, ("station.session.arm=true",))
+    ls.run(1.3)
+    assert ls.aerial.state == "IDLE" and ls.aerial.engaging == "handover"
+    assert fake.calls == ["engage(arm=True)"]
+    ls.run(0.3)  # 0.5 s after the engage press (+ one period)
+    assert ls.aerial.state == "ENGAGED"
+    assert fake.R_d is not None and np.allclose(fake.R_d, ls.aerial.core.desired.R_d)
+    ls.run(6.5)  # push_short disengages at t = 7.5 s
+    assert ls.aerial.state == "IDLE" and fake.calls[-1] == "disengage"
+
+
+def test_no_handover_within_timeout_aborts_and_needs_a_fresh_engage():
+    ls, fake = lockstep_with(None, ("station.session.timeout_s=2.0",))
+    ls.run(3.2)  # engaged at 1.0 s, timeout 2 s
+    codes = [c for _, s, c in ls.aerial.transitions]
+    assert ls.aerial.state == "IDLE" and ls.aerial.engaging == "" and "teleop.engaged" not in codes
+    assert fake.calls == ["engage(arm=False)", "disengage"]
+    fake.delay_s = 0.0  # the autopilot would accept now, but the operator is still pressing engage:
+    ls.run(1.0)  # no retry without a fresh press
+    assert ls.aerial.state == "IDLE" and fake.calls.count("engage(arm=False)") == 1
+
+
+def test_autopilot_taking_control_back_leaves_engaged():
+    ls, fake = lockstep_with(0.2)
+    ls.run(3.0)
+    assert ls.aerial.state == "ENGAGED"
+    fake.release()
+    ls.run(0.1)
+    assert ls.aerial.state == "IDLE" and ls.aerial.transitions[-1][2] == "vehicle.released"
+    assert fake.calls[-1] == "disengage"
+    ls.run(1.0)
+    assert ls.aerial.state == "IDLE"  # no re-engage while the operator still holds engage
+
 
 WALL_X = 1.0  # push_and_slide: wall plane x = 1.0, tool tip at +0.40 m in B1
 TIP_X = 0.40
@@ -110,6 +212,7 @@ def transitions(pair: StationPair) -> list[str]:
         return list(pair.monitor.events)
 
 
+@pytest.mark.integration
 def test_station_on_px4_push_slide_disengage_kill(emulator, monitor, tmp_path):
     emu, port = emulator("--scenario", "push_and_slide", "--com-of-loss-t", str(COM_OF_LOSS_T),
                          "--com-obl-rc-act", "0")
@@ -174,3 +277,59 @@ def test_station_on_px4_push_slide_disengage_kill(emulator, monitor, tmp_path):
     y_press = p[pressing, 1]
     assert y_press.max() - y_press.min() > 0.05  # slid along the wall while pressing
     assert np.all(p[:, 0] + TIP_X < WALL_X + 0.05)  # never through the wall
+
+
+def test_emulator_hosts_a_scenario_landed_below_its_start():
+    from aerial_station.vehicle import load_vehicle
+    from sim_backend.px4_emulator import EmulatorConfig, make_sim
+
+    sim = make_sim(EmulatorConfig(scenario="push_and_slide"), load_vehicle())
+    assert [pl.name for pl in sim.world.config.planes] == ["floor", "wall"]
+    st = sim.read_state()
+    assert np.allclose(st.p_world, [0.3, 0.0, GEAR], atol=0.01)  # below push_and_slide's p0 (0.3, 0, 1.2)
+    assert np.allclose(sim.actuators.thrust if hasattr(sim.actuators, "thrust") else 0.0, 0.0)
+    assert sim.params.mass == pytest.approx(load_vehicle().mass * 1.03)  # the scenario's mismatch
+
+
+@pytest.mark.integration
+def test_engage_status_and_disengage_leaves_a_pilot_chosen_mode_alone(emulator, monitor):
+    """PX4 backend in process: ready only once OFFBOARD *and* armed; after a pilot's switch to POSCTL the
+    station's disengage does not override it with AUTO.LOITER."""
+    import threading
+
+    from aerial_station.backends.px4_config import Px4Config
+    from aerial_station.backends.px4_mavlink import Px4MavlinkBackend
+    from aerial_station.vehicle import load_vehicle
+    from teleop.protocols import ActuatorCommand
+
+    emu, port = emulator()
+    mon = monitor(port)
+    be = Px4MavlinkBackend(Px4Config(url=f"udpout:127.0.0.1:{port}"), load_vehicle())
+    stop = threading.Event()
+
+    def stream():  # 50 Hz of zero-thrust setpoints (on the ground, disarmed)
+        while not stop.is_set():
+            be.write_command(ActuatorCommand(np.zeros(6), np.zeros(6)))
+            time.sleep(0.02)
+
+    th = threading.Thread(target=stream, daemon=True)
+    th.start()
+    try:
+        assert wait_for(lambda: be.status().connected, 5.0)
+        assert be.engage_status().detail == "not engaged"
+        be.engage(arm=False)
+        assert wait_for(lambda: be.status().mode == "OFFBOARD", 6.0), emu.text()
+        es = be.engage_status()
+        assert not es.ready and es.landed and "arming" in es.detail  # OFFBOARD alone is not a handover
+        mon.command(176, 1, mp.MAIN_POSCTL, 0)  # the pilot takes over (MAV_CMD_DO_SET_MODE)
+        assert wait_for(lambda: be.status().mode == "POSCTL", 3.0)
+        assert "waiting for OFFBOARD" in be.engage_status().detail
+        be.disengage()
+        time.sleep(1.5)
+        events = [(e.kind, e.text) for e in be.drain_events()]
+    finally:
+        stop.set()
+        th.join(1.0)
+        be.close()
+    assert ("exit", "autopilot already in POSCTL: left alone") in events, events
+    assert "AUTO.LOITER" not in emu.text()
