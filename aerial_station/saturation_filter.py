@@ -101,8 +101,32 @@ class SaturationFilter:
         self._Tn = np.zeros((n_rotors, 2))
         self._blower = np.full(m_max, -1e30)
         self._sense = np.zeros(m_max, dtype=np.int32)
+        # fast path: rows pre-scaled for DAQP as they are added (same scaling as _qp's generic branch)
+        self._Cs_all = np.zeros((m_max, 6))
+        self._ds_all = np.zeros(m_max)
+        self._fs = np.zeros(6)
+        self._neg_Ws = -self.Ws
+        self._rn = np.zeros(n_rotors)
+        self._sc = 1.0
+        self._T2x = np.zeros((n_rotors, 1, 2))
+        self._Adt = np.zeros((2 * n_rotors, 6))
+        self._Al: list = []  # rows of dt A as Python lists
+        self._cut_rows: list = []  # this solve's guard cuts (unscaled), in order
+        self._cut_rhs: list = []
         self.result = SaturationResult(self.jerk)
-        if p.solver != "fast":
+        if p.solver == "fast":
+            import daqp
+
+            # one DAQP workspace per row count, allocated once: update + solve costs a fraction of a
+            # daqp.solve call (which allocates and parses settings every time)
+            self._models = []
+            for m in range(m_max + 1):
+                mdl = None
+                if m >= n_rotors:
+                    mdl = daqp.Model()
+                    mdl.setup(self.H, self._fs, self._Cs_all[:m], np.ones(m), self._blower[:m], self._sense[:m])
+                self._models.append(mdl)
+        else:
             import qpsolvers
 
             if p.solver not in qpsolvers.available_solvers:
@@ -140,20 +164,21 @@ class SaturationFilter:
 
     def _qp(self, m: int):
         """Solve rows [:m]. The jerk is scaled to O(1) and rows normalised (paper rows ~1e2, guard cuts
-        ~1e-2), so that absolute solver tolerances mean the same thing for every row and back-end."""
-        C, d = self.C_all[:m], self.d_all[:m]
+        ~1e-2), so that absolute solver tolerances mean the same thing for every row and back-end.
+        The fast path keeps the scaled rows in ``_Cs_all``/``_ds_all`` (filled by :meth:`_solve_fast`)."""
         sv = self.params.solver
+        if sv == "fast":
+            mdl = self._models[m]  # cold start (sense = 0): the same solve as daqp.solve, no allocation
+            mdl.update(f=self._fs, A=self._Cs_all[:m], bupper=self._ds_all[:m], sense=self._sense[:m])
+            y, _, flag, _ = mdl.solve()
+            return (y * self._sc, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
+        C, d = self.C_all[:m], self.d_all[:m]
         sc = max(1.0, float(np.abs(self.f / self.Ws).max()))
         rn = np.sqrt(np.einsum("ij,ij->i", C, C))
         np.maximum(rn, 1e-12, out=rn)
         Cs = C * (sc / rn)[:, None]
         ds = d / rn
         fs = self.f / sc
-        if sv == "fast":
-            import daqp
-
-            y, _, flag, _ = daqp.solve(self.H, fs, Cs, ds, self._blower[:m], self._sense[:m])
-            return (sc * y, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
         import qpsolvers
 
         opts = SOLVER_OPTIONS.get(sv, {})
@@ -213,11 +238,8 @@ class SaturationFilter:
         return True
 
     def solve(self, jerk_nom, A, T, T_max, jerk_fallback=None) -> SaturationResult:
-        r = self.result
-        if self.params.solver == "fast" and self._nominal_is_safe(jerk_nom, A, T, T_max):
-            self.jerk[:] = jerk_nom
-            r.active, r.feasible, r.status, r.guard_violation, r.n_constraints = False, True, "ok", 0.0, self.n
-            return r
+        if self.params.solver == "fast":
+            return self._solve_fast(jerk_nom, A, T, T_max, jerk_fallback)
         self.constraints(A, T, T_max)
         p, r = self.params, self.result
         r.status = "ok"
@@ -246,6 +268,133 @@ class SaturationFilter:
         r.feasible, r.n_constraints = True, m
         r.active = bool(np.any(np.abs(self.jerk - jerk_nom) > 1e-9 * (1.0 + np.abs(jerk_nom))))
         return r
+
+    def _solve_fast(self, jerk_nom, A, T, T_max, jerk_fallback) -> SaturationResult:
+        """:meth:`solve` for ``solver = "fast"``: the same rows, cuts and rounds as the generic path, with
+        the per-rotor arithmetic on Python floats (2-vectors: far cheaper than small NumPy calls), the
+        rows scaled for DAQP once when they are added, and no QP when jerk_nom is already safe."""
+        p, r, n = self.params, self.result, self.n
+        A2 = A.reshape(2 * n, 6)
+        jl = jerk_nom.tolist()
+        Aj = (A2 @ jerk_nom).tolist()
+        Tl = T.ravel().tolist()
+        if isinstance(T_max, float | int):
+            Tm2 = [float(T_max) * float(T_max)] * n
+        else:
+            Tm2 = np.broadcast_to(np.square(T_max), (n,)).tolist()
+        a_T, g_T, hf, dt, cuts = p.alpha_T, p.gamma_T, p.h_floor, p.dt, p.guard_cuts
+        k = min(a_T * dt, 1.0)
+        sqrt = math.sqrt
+        d = [0.0] * n
+        rad = [0.0] * n
+        out = []  # (rotor, predicted thrust) outside its disk at jerk_nom
+        paper_violated = False
+        for i in range(n):
+            tc, ts, ac, as_ = Tl[2 * i], Tl[2 * i + 1], Aj[2 * i], Aj[2 * i + 1]
+            TT = tc * tc + ts * ts
+            h_raw = Tm2[i] - TT
+            h = h_raw if h_raw > hf else hf
+            d[i] = di = a_T * h - g_T / h
+            if 2.0 * (tc * ac + ts * as_) > di:  # eq. (27) row i
+                paper_violated = True
+            if cuts:
+                ri = TT + k * h_raw
+                rad[i] = ri = sqrt(ri) if ri > 0.0 else 0.0
+                nc, ns = ac * dt + tc, as_ * dt + ts
+                nn = sqrt(nc * nc + ns * ns)
+                if nn - ri > 0.0:
+                    out.append((i, nc, ns, nn))
+        if not paper_violated and not out:  # jerk_nom satisfies every row: it is the exact minimiser
+            self.jerk[:] = jerk_nom
+            r.active, r.feasible, r.status, r.guard_violation, r.n_constraints = False, True, "ok", 0.0, n
+            return r
+
+        # paper rows c_i = 2 A_i^T T_i (eq. 27), and their DAQP scaling (jerk / sc, rows normalised)
+        np.multiply(T.reshape(n, 1, 2), 2.0, out=self._T2x)
+        np.matmul(self._T2x, A, out=self._C3)
+        self.d[:] = d
+        self._r_valid = False
+        sc = self._sc = max(1.0, max(map(abs, jl)))
+        rn = self._rn
+        np.einsum("ij,ij->i", self.C, self.C, out=rn)
+        np.sqrt(rn, out=rn)
+        np.maximum(rn, 1e-12, out=rn)
+        np.multiply(self.C, (sc / rn)[:, None], out=self._Cs_all[:n])
+        np.divide(self.d, rn, out=self._ds_all[:n])
+        np.multiply(self._neg_Ws, jerk_nom, out=self.f)
+        np.divide(self.f, sc, out=self._fs)
+        r.status = "ok"
+        r.guard_violation = 0.0
+        if cuts:
+            np.multiply(A2, dt, out=self._Adt)  # cut rows are dt n^T A_i
+            self._Al = self._Adt.tolist()
+            self._cut_rows.clear()
+            self._cut_rhs.clear()
+        m = self._add_cuts_fast(Tl, rad, out, n)
+        x = jerk_nom
+        for rnd in range(cuts + 1):
+            if rnd > 0 or m > n or paper_violated:
+                try:
+                    x, r.status = self._qp(m)
+                except Exception as exc:  # a failed solve is data, not an exception in the loop
+                    x, r.status = None, f"error: {type(exc).__name__}"
+                if x is None or not all(map(math.isfinite, x.tolist())):
+                    self._store_cuts(m)
+                    return self._fail(jerk_fallback, m)
+            if not cuts:
+                break
+            Aj = (A2 @ x).tolist()
+            out.clear()
+            worst = 0.0
+            for i in range(n):
+                nc, ns = Aj[2 * i] * dt + Tl[2 * i], Aj[2 * i + 1] * dt + Tl[2 * i + 1]
+                nn = sqrt(nc * nc + ns * ns)
+                e = nn - rad[i]
+                if e > 0.0:
+                    out.append((i, nc, ns, nn))
+                    if e > worst:
+                        worst = e
+            r.guard_violation = worst
+            if rnd == cuts or worst <= 0.0:
+                break
+            m = self._add_cuts_fast(Tl, rad, out, m)
+        self._store_cuts(m)
+        self.jerk[:] = x
+        r.feasible, r.n_constraints = True, m
+        xl = x.tolist() if x is not jerk_nom else jl
+        r.active = any(abs(a - b) > 1e-9 * (1.0 + abs(b)) for a, b in zip(xl, jl, strict=True))
+        return r
+
+    def _add_cuts_fast(self, Tl, rad, out, m: int) -> int:
+        """:meth:`_add_cuts` on Python floats. Writes the DAQP-scaled row of each cut; the unscaled rows go
+        to ``C_all``/``d_all`` once per solve (:meth:`_store_cuts`)."""
+        k = len(out)
+        if k == 0 or m + k > self.C_all.shape[0]:
+            return m
+        tol, sc, Al = self.params.guard_tol, self._sc, self._Al
+        Cs, ds, rows, rhss = self._Cs_all, self._ds_all, self._cut_rows, self._cut_rhs
+        hypot = math.hypot
+        for i, nc, ns, nn in out:
+            uc, us = nc / nn, ns / nn
+            row = [uc * a + us * b for a, b in zip(Al[2 * i], Al[2 * i + 1], strict=True)]
+            rhs = max(rad[i] - tol, 0.0) - (uc * Tl[2 * i] + us * Tl[2 * i + 1])
+            rn = hypot(*row)
+            if rn < 1e-12:
+                rn = 1e-12
+            s = sc / rn
+            Cs[m] = [v * s for v in row]
+            ds[m] = rhs / rn
+            rows.append(row)
+            rhss.append(rhs)
+            m += 1
+        return m
+
+    def _store_cuts(self, m: int) -> None:
+        """Unscaled guard cuts into ``C_all[n:m]``, ``d_all[n:m]`` (the rows of the last QP, as documented)."""
+        n = self.n
+        if m > n:
+            self.C_all[n:m] = self._cut_rows[: m - n]
+            self.d_all[n:m] = self._cut_rhs[: m - n]
 
     def _fail(self, jerk_fallback, m: int) -> SaturationResult:
         r = self.result

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from aerial_station.core import AerialCore
-from aerial_station.vehicle_session import VehicleSession, VehicleSessionParams
+from aerial_station.vehicle_session import SessionStep, VehicleSession, VehicleSessionParams
 from schemas import Event, FeedbackWrench, Status, Telemetry
 from teleop import __version__
 from teleop.config import doc
@@ -91,11 +91,7 @@ class AerialStation:
         self.core_time_s = 0.0
         self.last_out = None
         self.last_state = None
-        self.session = VehicleSession(backend, params.session)
-        self.engaging = ""  # "" | "handover" | "takeoff" | "settle" (sub-phases of IDLE)
-        self._engage_t0 = 0
-        self._phase_t0 = 0
-        self._takeoff_z = 0.0
+        self.session = VehicleSession(backend, params.session)  # engage sequence (EngageableBackend only)
         self._zero_feedback = False
 
     # ---- helpers ---------------------------------------------------------------------------------
@@ -145,7 +141,7 @@ class AerialStation:
 
         if not (st.healthy and finite):
             self._healthy_since_ns = None
-            self.engaging = ""
+            self.session.cancel()
             self._goto(FAULT, "backend.fault", st.fault or "non-finite vehicle state", now, "error")
             self.backend.hold()
             self._publish_feedback(None, now)
@@ -164,11 +160,12 @@ class AerialStation:
                 return
 
         if self.state == IDLE:
-            if self.engaging:
-                self._step_engaging(st, fresh, why, now)
+            if self.session.phase:
+                self._apply(self.session.update(st.p_world, float(self.core.desired.p_d[2]), fresh, why,
+                                                bool(cmd.engaged) if cmd is not None else False, now), st, now)
             elif engaged_cmd and self._armed:
                 if self.session.engageable:
-                    self._begin_engaging(st, now)
+                    self._apply(self.session.start(now), st, now)
                 else:
                     self._goto(ENGAGED, "teleop.engaged", "operator engaged", now)
             elif fresh and not cmd.engaged:
@@ -198,18 +195,14 @@ class AerialStation:
             self.core.twist_world_to_core(np.asarray(cmd.xi_world, dtype=float), out=self._xi)
         else:
             self._xi[:] = 0.0
-        if self.engaging in ("takeoff", "settle"):  # the station flies the takeoff, not the operator
+        if self.session.station_flies:  # takeoff: the station flies, not the operator; zero feedback
             engaged, self._zero_feedback = True, True
-            if self.engaging == "takeoff":
-                self._xi[2] = self.params.session.takeoff_speed_mps
-        elif self.session.engageable and self.state == IDLE:
-            es = self.session.status()
-            if not self.engaging or es.landed or not es.armed:
-                # not flying our setpoints (on the ground, or the autopilot holds): keep the core anchored
-                # at the measured pose with zero integrals, so nothing winds up and nothing jumps later.
-                # (A handover in the air holds the pose anchored when it began: PX4 may already fly
-                # our setpoints before its HEARTBEAT confirms OFFBOARD.)
-                self.core.reset(st.p_world, st.R_world_body)
+            self._xi[2] = self.session.climb_rate(float(self.core.desired.p_d[2]))
+        elif self.session.engageable and self.state == IDLE and self.session.anchor_each_period(
+                self.session.status()):
+            # not flying our setpoints (on the ground, or the autopilot holds): keep the core anchored at
+            # the measured pose with zero integrals, so nothing winds up and nothing jumps later
+            self.core.reset(st.p_world, st.R_world_body)
         t0 = time.perf_counter_ns()
         out = self.core.step(st.p_world, st.v_world, st.R_world_body, st.omega_body, self._xi, engaged)
         self.core_time_s = (time.perf_counter_ns() - t0) * 1e-9
@@ -223,63 +216,25 @@ class AerialStation:
         self._periodic(now, out)
 
     # ---- engaging an EngageableBackend (sub-phases of IDLE; see vehicle_session) -------------------
-    def _phase(self, phase: str, text: str, now: int) -> None:
-        self.engaging, self._phase_t0 = phase, now
-        self.detail = f"engaging: {text}" if phase else text
-        self._event("info", f"engage.{phase or 'idle'}", self.detail, now)
-        self._send_status(now)
-
-    def _begin_engaging(self, st: Any, now: int) -> None:
-        self._engage_t0 = now
-        self.session.last_refusal = ""
-        err = self.session.engage()
-        if err:
-            self._armed = False
-            self._event("error", "engage.failed", err, now)
+    def _apply(self, r: SessionStep, st: Any, now: int) -> None:
+        if not r.action:
             return
-        self._phase("handover", "waiting for the autopilot to hand over control", now)
-
-    def _abort_engaging(self, code: str, text: str, now: int, severity: str = "warning") -> None:
-        self.session.disengage()
-        self.engaging = ""
-        self.detail = text
-        self._event(severity, code, f"engage aborted: {text}", now)
-        self._send_status(now)
-
-    def _step_engaging(self, st: Any, fresh: bool, why: str, now: int) -> None:
-        sp, cmd = self.params.session, self._cmd
-        if not fresh:
-            self._armed = False
-            return self._abort_engaging("link.lost" if "liveliness" in why else "cmd.stale", why, now)
-        if not cmd.engaged:
-            self._armed = True
-            return self._abort_engaging("teleop.disengaged", "operator disengaged", now, "info")
-        es = self.session.status()
-        if self.engaging == "handover":
-            if es.ready and es.landed and sp.takeoff_height_m > 0:
-                self._takeoff_z = float(st.p_world[2]) + sp.takeoff_height_m
-                self.core.reset(st.p_world, st.R_world_body)
-                self._phase("takeoff", f"climbing to z = {self._takeoff_z:.2f} m", now)
-            elif es.ready:
-                self._goto(ENGAGED, "teleop.engaged", "operator engaged (autopilot handed over)", now)
-                self.engaging = ""
-            elif now - self._engage_t0 > sp.timeout_s * 1e9:
-                self._armed = False
-                last = f"; last refusal: {self.session.last_refusal}" if self.session.last_refusal else ""
-                self._abort_engaging("engage.timeout", f"no handover within {sp.timeout_s:.0f} s "
-                                     f"({es.detail}){last}", now, "error")
-            return
-        if not es.ready:  # lost OFFBOARD / disarmed during the takeoff
-            self._armed = False
-            return self._abort_engaging("vehicle.released", f"autopilot took control back: {es.detail}", now,
-                                        "error")
-        if self.engaging == "takeoff" and self.core.desired.p_d[2] >= self._takeoff_z:
-            self._phase("settle", f"hovering at z = {self._takeoff_z:.2f} m", now)
-        elif self.engaging == "settle" and now - self._phase_t0 >= sp.settle_s * 1e9:
-            self.engaging = ""
-            # the operator starts from the pose the vehicle is at; integrals kept (no sag)
+        if r.reanchor == "core":
+            self.core.reset(st.p_world, st.R_world_body)
+        elif r.reanchor == "desired":  # the operator starts from the pose the vehicle is at; integrals kept
             self.core.desired.reset(st.p_world, st.R_world_body)
-            self._goto(ENGAGED, "teleop.engaged", "operator engaged (after takeoff)", now)
+        if r.action in ("engaged", "hold"):
+            self._armed = self._armed and r.action == "engaged"
+            self._goto(ENGAGED if r.action == "engaged" else HOLD, r.code, r.text, now, r.severity)
+            return
+        if r.action == "aborted":
+            self._armed = r.operator_released  # else a fresh disengage -> engage is needed
+            self.detail = r.text
+            self._event(r.severity, r.code, f"engage aborted: {r.text}", now)
+        else:
+            self.detail = r.text
+            self._event(r.severity, r.code, r.text, now)
+        self._send_status(now)
 
     def _leave_to_idle(self, code: str, text: str, now: int, severity: str = "info") -> None:
         self.session.disengage()
@@ -339,7 +294,7 @@ class AerialStation:
             "R_world_body": st.R_world_body, "omega_body": st.omega_body,
             "p_d_world": ds.p_d, "R_d": ds.R_d, "xi_c": self._xi, "T_max": self.core.vehicle.T_max,
             "rtt_s": self.last_rtt_s if self.last_rtt_s is not None else math.nan,
-            "core_time_s": self.core_time_s, "engaging": self.engaging,
+            "core_time_s": self.core_time_s, "engaging": self.session.phase,
         }
         if out is not None:
             fb, d = out.filter_feedback, out.diag

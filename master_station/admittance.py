@@ -18,6 +18,7 @@ the arm out of reach; velocity along a clamped direction is removed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +62,10 @@ class Admittance:
         self._X = np.eye(3)  # R0^T R_d
         self._dp = np.zeros(3)
         self._cos_max = float(np.cos(params.max_angle))
+        self._rv = np.zeros(3)
+        # the gains as float tuples for the scalar arithmetic in step()
+        self._inv_m_t, self._c_t, self._k_t = (tuple(x.tolist()) for x in (self.inv_m_t, self.c_t, self.k_t))
+        self._inv_m_r, self._c_r, self._k_r = (tuple(x.tolist()) for x in (self.inv_m_r, self.c_r, self.k_r))
 
     def reset(self, p: np.ndarray | None = None, R: np.ndarray | None = None) -> None:
         """Re-anchor the state at rest at (p, R) (default: neutral)."""
@@ -71,46 +76,73 @@ class Admittance:
         self._update_error()
 
     def step(self, wrench_O: np.ndarray, dt: float) -> None:
-        """Advance eq. 9 by dt under w = w_ext_hat + w_filt = [f; tau], both in O."""
+        """Advance eq. 9 by dt under w = w_ext_hat + w_filt = [f; tau], both in O.
+
+        3-vector arithmetic is done on Python floats (one ``tolist`` in, one slice write out per
+        vector): on arrays this small every numpy call costs more than the arithmetic itself."""
+        pr = self.params
+        fx, fy, fz, tx, ty, tz = wrench_O.tolist()
         # translation
-        pr, p, v = self.params, self.p_d, self.v_d
-        dp = self._dp
-        np.subtract(p, self.p0, out=dp)
-        acc = wrench_O[:3] - self.c_t * v - self.k_t * dp
-        acc *= dt * self.inv_m_t
-        v += acc
-        p += dt * v
-        np.subtract(p, self.p0, out=dp)
-        n = float(np.sqrt(dp @ dp))
+        p0x, p0y, p0z = self.p0.tolist()
+        px, py, pz = self.p_d.tolist()
+        vx, vy, vz = self.v_d.tolist()
+        cx, cy, cz = self._c_t
+        kx, ky, kz = self._k_t
+        mx, my, mz = self._inv_m_t
+        vx += (fx - cx * vx - kx * (px - p0x)) * (dt * mx)
+        vy += (fy - cy * vy - ky * (py - p0y)) * (dt * my)
+        vz += (fz - cz * vz - kz * (pz - p0z)) * (dt * mz)
+        px += dt * vx
+        py += dt * vy
+        pz += dt * vz
+        dx, dy, dz = px - p0x, py - p0y, pz - p0z
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
         if n > pr.max_offset:  # workspace bound
-            u = dp / n
-            p[:] = self.p0 + pr.max_offset * u
-            v -= max(float(v @ u), 0.0) * u
-        # rotation, torque mapped into the desired handle frame
-        om = self.om_d
-        dom = self.R_d.T @ wrench_O[3:] - self.c_r * om - self.k_r * self.e_R
-        dom *= dt * self.inv_m_r
-        om += dom
-        np.dot(self.R_d, pin.exp3(dt * om), out=self._X)
-        self.R_d[:] = self._X
-        self._update_error()
-        if 0.5 * (np.trace(self._X) - 1.0) < self._cos_max:  # angle of R0^T R_d beyond the bound
+            ux, uy, uz = dx / n, dy / n, dz / n
+            px, py, pz = p0x + pr.max_offset * ux, p0y + pr.max_offset * uy, p0z + pr.max_offset * uz
+            vu = max(vx * ux + vy * uy + vz * uz, 0.0)
+            vx, vy, vz = vx - vu * ux, vy - vu * uy, vz - vu * uz
+        self.p_d[:] = (px, py, pz)
+        self.v_d[:] = (vx, vy, vz)
+        # rotation, torque mapped into the desired handle frame: dom = R_d^T tau - C_r om - P_r e_R
+        R_d = self.R_d
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = R_d.tolist()
+        ox, oy, oz = self.om_d.tolist()
+        ex, ey, ez = self.e_R.tolist()
+        cx, cy, cz = self._c_r
+        kx, ky, kz = self._k_r
+        mx, my, mz = self._inv_m_r
+        ox += (a00 * tx + a10 * ty + a20 * tz - cx * ox - kx * ex) * (dt * mx)
+        oy += (a01 * tx + a11 * ty + a21 * tz - cy * oy - ky * ey) * (dt * my)
+        oz += (a02 * tx + a12 * ty + a22 * tz - cz * oz - kz * ez) * (dt * mz)
+        rv = self._rv
+        rv[:] = (dt * ox, dt * oy, dt * oz)
+        np.dot(R_d, pin.exp3(rv), out=self._X)
+        R_d[:] = self._X
+        tr = self._update_error()
+        if 0.5 * (tr - 1.0) < self._cos_max:  # angle of R0^T R_d beyond the bound
             rv = pin.log3(self._X)
             u = rv / float(np.sqrt(rv @ rv))
             self.R_d[:] = self.R0 @ pin.exp3(pr.max_angle * u)
-            om -= max(float(om @ u), 0.0) * u
+            ux, uy, uz = u.tolist()
+            ou = max(ox * ux + oy * uy + oz * uz, 0.0)
+            ox, oy, oz = ox - ou * ux, oy - ou * uy, oz - ou * uz
             self._update_error()
+        self.om_d[:] = (ox, oy, oz)
 
-    def _update_error(self) -> None:
-        # e_R = 1/2 (R0^T R_d - R_d^T R0)^vee, as teleop.lie.attitude_error(R_d, R0), inlined
+    def _update_error(self) -> float:
+        """e_R = 1/2 (R0^T R_d - R_d^T R0)^vee, as teleop.lie.attitude_error(R_d, R0), inlined.
+        Leaves R0^T R_d in self._X and returns its trace."""
         X = self._X
         np.dot(self.R0.T, self.R_d, out=X)
-        self.e_R[0] = 0.5 * (X[2, 1] - X[1, 2])
-        self.e_R[1] = 0.5 * (X[0, 2] - X[2, 0])
-        self.e_R[2] = 0.5 * (X[1, 0] - X[0, 1])
+        (x00, x01, x02), (x10, x11, x12), (x20, x21, x22) = X.tolist()
+        self.e_R[:] = (0.5 * (x21 - x12), 0.5 * (x02 - x20), 0.5 * (x10 - x01))
+        return x00 + x11 + x22
 
     def deviation(self, out: np.ndarray) -> np.ndarray:
         """e_ee = [p_d - p_0; e_R] (eq. 10), written into out (6,)."""
-        out[:3] = self.p_d - self.p0
-        out[3:] = self.e_R
+        px, py, pz = self.p_d.tolist()
+        p0x, p0y, p0z = self.p0.tolist()
+        ex, ey, ez = self.e_R.tolist()
+        out[:] = (px - p0x, py - p0y, pz - p0z, ex, ey, ez)
         return out

@@ -71,29 +71,40 @@ class ArmModel:
         self.J = np.zeros((6, n))  # J_ee(q), LOCAL_WORLD_ALIGNED: [v; omega] of the handle in O
         self.p_ee = np.zeros(3)  # handle position in O [m]
         self.R_ee = np.eye(3)  # handle orientation, O <- B2
+        # live views into pinocchio's data (eigenpy maps the Eigen storage, which never moves): reading
+        # them costs no binding call, and copying from them no temporary
+        d = self.data
+        self._dM, self._dC = d.M, d.C
+        oMf = d.oMf[self.ee_id]
+        self._oMf_p, self._oMf_R = oMf.translation, oMf.rotation
+        self._lwa = pin.LOCAL_WORLD_ALIGNED
 
     def update(self, q: np.ndarray, dq: np.ndarray) -> None:
-        """Refresh M, C, g, J and the handle pose at (q, dq)."""
+        """Refresh M, C, g, J and the handle pose at (q, dq).
+
+        One kinematic pass per quantity pinocchio needs: crba (M, symmetrised by the binding in data.M),
+        computeCoriolisMatrix (C, and on the way oMi and the joint Jacobians data.J, so the frame
+        Jacobian needs no computeJointJacobians of its own), computeGeneralizedGravity (g)."""
         m, d = self.model, self.data
-        self.M[:] = pin.crba(m, d, q)  # the Python binding returns the full symmetric M
-        self.C[:] = pin.computeCoriolisMatrix(m, d, q, dq)
+        pin.crba(m, d, q)
+        self.M[:] = self._dM
+        pin.computeCoriolisMatrix(m, d, q, dq)
+        self.C[:] = self._dC
         self.g[:] = pin.computeGeneralizedGravity(m, d, q)
-        self._kinematics(q)
+        self._frame(m, d)
 
     def update_kinematics(self, q: np.ndarray) -> None:
         """Refresh only J and the handle pose at q (for IK)."""
-        pin.computeJointJacobians(self.model, self.data, q)  # also runs forward kinematics
-        self._kinematics(q, jacobians_done=True)
-
-    def _kinematics(self, q: np.ndarray, jacobians_done: bool = False) -> None:
         m, d = self.model, self.data
-        if not jacobians_done:
-            pin.computeJointJacobians(m, d, q)
+        pin.computeJointJacobians(m, d, q)  # also runs forward kinematics
+        self._frame(m, d)
+
+    def _frame(self, m: pin.Model, d: pin.Data) -> None:
+        """Handle placement and Jacobian from data.oMi / data.J (joint Jacobians already computed)."""
         pin.updateFramePlacement(m, d, self.ee_id)
-        self.J[:] = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
-        oMf = d.oMf[self.ee_id]
-        self.p_ee[:] = oMf.translation
-        self.R_ee[:] = oMf.rotation
+        self.J[:] = pin.getFrameJacobian(m, d, self.ee_id, self._lwa)
+        self.p_ee[:] = self._oMf_p
+        self.R_ee[:] = self._oMf_R
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Handle pose (p [m], R) in O at q (copies; not for the 1 kHz path)."""

@@ -73,6 +73,9 @@ class CommandMap:
         self.R_W0 = self.R_WO @ np.asarray(R0, dtype=float)  # neutral handle frame -> W
         self.mode: str = params.mode
         self._mask = _MASKS[self.mode]
+        self._mask_t = tuple(self._mask.tolist())
+        self._k_m, self._l = tuple(self.k_m.tolist()), tuple(self.l.tolist())
+        self._R_WO, self._R_W0 = self.R_WO.tolist(), self.R_W0.tolist()
         self.xi_O = np.zeros(6)  # ungated twist, operator frames (eq. 10)
         self.xi_c = np.zeros(6)  # gated twist [v_world; omega_world]
 
@@ -81,13 +84,24 @@ class CommandMap:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         self.mode = mode
         self._mask = _MASKS[mode]
+        self._mask_t = tuple(self._mask.tolist())
 
     def map(self, e_ee: np.ndarray) -> np.ndarray:
-        """Returns the live xi_c buffer."""
-        deadband_map(e_ee, self.k_m, self.l, self.xi_O)
-        np.dot(self.R_WO, self.xi_O[:3], out=self.xi_c[:3])
-        np.dot(self.R_W0, self.xi_O[3:], out=self.xi_c[3:])
-        self.xi_c *= self._mask
+        """Returns the live xi_c buffer. Same arithmetic as ``deadband_map`` + rotations + gate, on
+        floats (six components: cheaper than a dozen numpy calls)."""
+        x = [0.0] * 6
+        for i, (e, k, l) in enumerate(zip(e_ee.tolist(), self._k_m, self._l, strict=True)):
+            a = abs(e) - l
+            if a > 0.0 and e != 0.0:  # (sgn(0) = 0, as np.sign)
+                x[i] = k * (a if e > 0.0 else -a)
+        self.xi_O[:] = x
+        vx, vy, vz, wx, wy, wz = x
+        (a, b, c), (d, e, f), (g, h, i) = self._R_WO
+        m = self._mask_t
+        v = (a * vx + b * vy + c * vz, d * vx + e * vy + f * vz, g * vx + h * vy + i * vz)
+        (a, b, c), (d, e, f), (g, h, i) = self._R_W0
+        w = (a * wx + b * wy + c * wz, d * wx + e * wy + f * wz, g * wx + h * wy + i * wz)
+        self.xi_c[:] = (v[0] * m[0], v[1] * m[1], v[2] * m[2], w[0] * m[3], w[1] * m[4], w[2] * m[5])
         return self.xi_c
 
     def zero(self) -> np.ndarray:

@@ -108,6 +108,8 @@ class MasterCore:
         self.command = CommandMap(pr.command, self.R_WO, R0)
         self.feedback = FeedbackIntake(pr.feedback, self.R_WO, pr.dt)
         n = self.dyn.nv
+        self._n = (n,)  # expected shape of q, dq, tau
+        self._ik_iters = pr.ik.iters_per_step
         self._w = np.zeros(6)
         self._q_des_prev = np.zeros(n)
         self._dq_des = np.zeros(n)
@@ -170,42 +172,45 @@ class MasterCore:
                 out.mode_rejected = False
             else:  # the 1 kHz path never raises: keep the current mode, flag it
                 out.mode_rejected = True
-        n = self.dyn.nv
+        n = self._n
+        q, dq, tau = js.q, js.dq, js.tau
         if (
             not js.healthy
-            or js.q.shape != (n,)
-            or js.dq.shape != (n,)
-            or js.tau.shape != (n,)
-            or not math.isfinite(float(_sum(js.q) + _sum(js.dq) + _sum(js.tau)))
+            or q.shape != n
+            or dq.shape != n
+            or tau.shape != n
+            or not math.isfinite(float(_sum(q) + _sum(dq) + _sum(tau)))
         ):
             return self._fault()
         if out.state == FAULT or not self._started:
-            self._restart(js.q)
-        self.dyn.update(js.q, js.dq)
+            self._restart(q)
+        self.dyn.update(q, dq)
         # observer period: the device time between samples when plausible, else the nominal dt
         # (a driver that leaves t at 0 or repeats a stamp must not disable the observer)
+        dt = self.dt
         dt_meas = js.t - self._t_prev
         self._t_prev = js.t
-        dt_obs = dt_meas if 0.0 < dt_meas < 10.0 * self.dt else self.dt
-        w_ext = self.observer.update(js.dq, js.tau, dt_obs)
+        dt_obs = dt_meas if 0.0 < dt_meas < 10.0 * dt else dt
+        w_ext = self.observer.update(dq, tau, dt_obs)
         w_fb = self.feedback.update(feedback_world, feedback_age)
         out.feedback_scale = self.feedback.scale
         self._request(engage)
+        a = self.admittance
         if out.state == HOMING:
             self._homing_step()
+        elif out.state == ENGAGED:  # w_ext_hat + w_filt (eq. 9); no haptics while idle
+            np.add(w_ext, w_fb, out=self._w)
+            a.step(self._w, dt)
         else:
-            if out.state == ENGAGED:  # w_ext_hat + w_filt (eq. 9); no haptics while idle
-                np.add(w_ext, w_fb, out=self._w)
-            else:
-                self._w[:] = w_ext
-            self.admittance.step(self._w, self.dt)
-        a = self.admittance
-        for _ in range(self.params.ik.iters_per_step):
-            self.ik.iterate(a.p_d, a.R_d)
-        np.subtract(self.ik.q, self._q_des_prev, out=self._dq_des)
-        self._dq_des /= self.dt
-        self._q_des_prev[:] = self.ik.q
-        self.joint.compute(js.q, js.dq, self.ik.q, self._dq_des, self.dyn.g, self.observer.r)
+            a.step(w_ext, dt)
+        ik = self.ik
+        for _ in range(self._ik_iters):
+            ik.iterate(a.p_d, a.R_d)
+        q_des, q_prev, dq_des = ik.q, self._q_des_prev, self._dq_des
+        np.subtract(q_des, q_prev, out=dq_des)
+        dq_des /= dt
+        q_prev[:] = q_des
+        self.joint.compute(q, dq, q_des, dq_des, self.dyn.g, self.observer.r)
         a.deviation(out.e_ee)
         if out.state == ENGAGED:
             self.command.map(out.e_ee)

@@ -19,8 +19,6 @@ import numpy as np
 
 from teleop.config import doc
 
-from .linalg import clamp_norm
-
 
 @dataclass(frozen=True)
 class FeedbackParams:
@@ -41,7 +39,8 @@ class FeedbackIntake:
         self.scale = 0.0  # current staleness scale in [0, 1]
         self.rejected = 0  # count of non-finite / malformed samples
         self.w_O = np.zeros(6)  # output: w_filt in O, ramped and clamped [N, N m]
-        self._tmp = np.zeros(6)
+        self._R_OW = self.R_OW.tolist()
+        self._R_is_identity = bool(np.array_equal(self.R_OW, np.eye(3)))
 
     def reset(self) -> None:
         self.w_world[:] = 0.0
@@ -52,7 +51,8 @@ class FeedbackIntake:
         """Take the newest sample (or None) and return w_filt in O (a live buffer)."""
         accepted = False
         if w_world is not None:
-            w = np.asarray(w_world, dtype=float)
+            w = w_world if type(w_world) is np.ndarray and w_world.dtype == np.float64 else np.asarray(
+                w_world, dtype=float)
             if not (math.isfinite(age) and age >= 0.0):
                 pass  # no valid stamp (e.g. inf = never received): missing, not malformed
             # a sum is finite iff every element is (huge finite values overflowing are rejected too)
@@ -72,10 +72,25 @@ class FeedbackIntake:
             self.scale = max(0.0, 1.0 - over / pr.ramp_time)
         else:
             self.scale = 0.0
-        tmp = self._tmp
-        np.multiply(self.w_world, self.scale * pr.gain, out=tmp)
-        clamp_norm(tmp[:3], pr.force_max)
-        clamp_norm(tmp[3:], pr.torque_max)
-        np.dot(self.R_OW, tmp[:3], out=self.w_O[:3])
-        np.dot(self.R_OW, tmp[3:], out=self.w_O[3:])
+        k = self.scale * pr.gain
+        if k == 0.0:  # nothing to feel (stale, or haptics off)
+            self.w_O[:] = 0.0
+            return self.w_O
+        # scale, clamp the norms (direction kept, as linalg.clamp_norm) and rotate W -> O, on floats
+        fx, fy, fz, tx, ty, tz = self.w_world.tolist()
+        fx, fy, fz, tx, ty, tz = fx * k, fy * k, fz * k, tx * k, ty * k, tz * k
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if n > pr.force_max:
+            c = pr.force_max / n
+            fx, fy, fz = fx * c, fy * c, fz * c
+        n = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if n > pr.torque_max:
+            c = pr.torque_max / n
+            tx, ty, tz = tx * c, ty * c, tz * c
+        if self._R_is_identity:
+            self.w_O[:] = (fx, fy, fz, tx, ty, tz)
+        else:
+            (a, b, c), (d, e, f), (g, h, i) = self._R_OW
+            self.w_O[:] = (a * fx + b * fy + c * fz, d * fx + e * fy + f * fz, g * fx + h * fy + i * fz,
+                           a * tx + b * ty + c * tz, d * tx + e * ty + f * tz, g * tx + h * ty + i * tz)
         return self.w_O

@@ -56,29 +56,51 @@ class DlsIK:
         self._A = np.zeros((6, 6))
         self._lam2 = params.damping**2 * np.eye(6)
         self._z = np.zeros(n)
+        self._t = np.zeros(n)
+        self._dq = np.zeros(n)
+        self._b = np.zeros(6)
+        self._X = np.eye(3)
+        self._band_ok = bool(np.all(self.lo_band <= self.hi_band))  # the clip form of the barrier holds
 
     def pose_error(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
         """e at the model's current kinematics (update_kinematics must have run)."""
-        m = self.model
-        self.err[:3] = p_des - m.p_ee
-        self.err[3:] = m.R_ee @ pin.log3(m.R_ee.T @ R_des)
-        return self.err
+        m, err = self.model, self.err
+        R = m.R_ee
+        np.subtract(p_des, m.p_ee, out=err[:3])
+        np.dot(R.T, R_des, out=self._X)
+        np.dot(R, pin.log3(self._X), out=err[3:])
+        return err
 
     def iterate(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
-        """One DLS + null-space iteration from self.q; returns the updated self.q."""
+        """One DLS + null-space iteration from self.q; returns the updated self.q.
+
+        dq = J# (k e) + (I - J# J) z is evaluated as J^T x + z with (J J^T + lambda^2 I) x = k e - J z:
+        one 6x6 SPD solve with a vector right-hand side instead of forming J# (6 x n)."""
         pr, m, q = self.params, self.model, self.q
         m.update_kinematics(q)
         e = self.pose_error(p_des, R_des)
         J = m.J
-        np.dot(J, J.T, out=self._A)
-        self._A += self._lam2
-        Jpinv = spd_solve(self._A, J).T  # J^T (J J^T + lambda^2 I)^-1
-        z = self._z
+        A = self._A
+        np.dot(J, J.T, out=A)
+        A += self._lam2
+        z, t = self._z, self._t
         np.subtract(self.q_comfort, q, out=z)
         z *= pr.posture_gain
-        z += pr.limit_gain * (np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0))
-        dq = Jpinv @ (pr.gain * e - J @ z) + z  # = J# k e + (I - J# J) z
-        peak = float(np.maximum.reduce(np.abs(dq)))
+        if self._band_ok:  # max(lo_band - q, 0) - max(q - hi_band, 0) == clip(q, lo_band, hi_band) - q
+            np.maximum(q, self.lo_band, out=t)
+            np.minimum(t, self.hi_band, out=t)
+            t -= q
+        else:
+            t[:] = np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0)
+        t *= pr.limit_gain
+        z += t
+        b = self._b
+        np.dot(J, z, out=b)
+        np.subtract(e if pr.gain == 1.0 else pr.gain * e, b, out=b)
+        dq = self._dq
+        np.dot(spd_solve(A, b), J, out=dq)  # J^T x
+        dq += z
+        peak = max(dq.max(), -dq.min())
         if peak > pr.max_step:
             dq *= pr.max_step / peak
         q += dq

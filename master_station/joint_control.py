@@ -67,6 +67,7 @@ class JointPD:
         self.eps = friction_eps
         self.tau = np.zeros(n)  # commanded joint torque tau^[jnt] [N m]
         self.saturated = np.zeros(n, dtype=bool)
+        self._t = np.zeros(n)
 
     def compute(
         self,
@@ -77,15 +78,23 @@ class JointPD:
         g: np.ndarray,
         r: np.ndarray | None = None,
     ) -> np.ndarray:
-        tau = self.tau
+        tau, t = self.tau, self._t
         np.subtract(q_des, q, out=tau)
         tau *= self.kp
-        tau += self.kd * (dq_des - dq)
+        np.subtract(dq_des, dq, out=t)
+        t *= self.kd
+        tau += t
         tau += g
-        tau += self.b * dq_des + self.fc * np.tanh(dq_des / self.eps)
+        np.multiply(self.b, dq_des, out=t)
+        tau += t
+        np.divide(dq_des, self.eps, out=t)
+        np.tanh(t, out=t)
+        t *= self.fc
+        tau += t
         if r is not None and self.params.ext_comp != 0.0:
             tau -= self.params.ext_comp * r
-        np.greater(np.abs(tau), self.tau_max, out=self.saturated)  # before clipping
+        np.abs(tau, out=t)
+        np.greater(t, self.tau_max, out=self.saturated)  # before clipping
         np.minimum(tau, self.tau_max, out=tau)
         np.maximum(tau, self._neg_tau_max, out=tau)
         return tau

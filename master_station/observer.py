@@ -23,6 +23,7 @@ the result is then clamped to a maximum force/torque norm.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,7 @@ import numpy as np
 from teleop.config import doc
 
 from .arm_model import ArmModel
-from .linalg import clamp_norm, spd_solve
+from .linalg import spd_solve
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,8 @@ class MomentumObserver:
         self._p_prev = np.zeros(n)  # generalised momentum at the previous sample
         self._p = np.zeros(n)
         self._y = np.zeros(n)
+        self._t = np.zeros(n)
+        self._Jr = np.zeros(6)
         self._A = np.zeros((6, 6))
         self._lam2 = params.damping**2 * np.eye(6)
         self._started = False
@@ -85,30 +88,50 @@ class MomentumObserver:
         m = self.model
         if dt is None:
             dt = self.dt
-        elif abs(dt - self._dt_a) > 1e-9:
+        elif dt != self._dt_a and abs(dt - self._dt_a) > 1e-9:
             self.a = np.exp(-self._k_e * dt)
             self._1ma = 1.0 - self.a
             self._dt_a = dt
-        np.dot(m.M, dq, out=self._p)  # p = M(q) dq
+        p = self._p
+        np.dot(m.M, dq, out=p)  # p = M(q) dq
         if not self._started:
-            self._p_prev[:] = self._p
+            self._p_prev[:] = p
             self._started = True
             return self.w_ext
-        y = self._y
-        np.subtract(self._p, self._p_prev, out=y)
+        y, t = self._y, self._t
+        np.subtract(p, self._p_prev, out=y)
         y /= dt
         y -= tau
-        y -= m.C.T @ dq  # C^T dq (eq. 8)
+        np.dot(dq, m.C, out=t)  # C^T dq (eq. 8), without materialising the transpose
+        y -= t
         y += m.g
-        y += self.b * dq + self.fc * np.tanh(dq / self.params.friction_eps)  # - tau_f (nominal friction)
-        self.r *= self.a
+        # - tau_f (nominal friction) = b dq + f_c tanh(dq / eps)
+        np.multiply(self.b, dq, out=t)
+        y += t
+        np.divide(dq, self.params.friction_eps, out=t)
+        np.tanh(t, out=t)
+        t *= self.fc
+        y += t
+        r = self.r
+        r *= self.a
         y *= self._1ma
-        self.r += y
-        self._p_prev[:] = self._p
+        r += y
+        self._p, self._p_prev = self._p_prev, p  # this sample's momentum becomes the previous one
         J = m.J
-        np.dot(J, J.T, out=self._A)
-        self._A += self._lam2
-        self.w_ext[:] = spd_solve(self._A, J @ self.r)  # (J^T)^# r, damped
-        clamp_norm(self.w_ext[:3], self.params.force_max)
-        clamp_norm(self.w_ext[3:], self.params.torque_max)
+        A = self._A
+        np.dot(J, J.T, out=A)
+        A += self._lam2
+        np.dot(J, r, out=self._Jr)
+        fx, fy, fz, tx, ty, tz = spd_solve(A, self._Jr).tolist()  # (J^T)^# r, damped
+        # clamp the force and torque norms (direction kept), as linalg.clamp_norm, on floats
+        pr = self.params
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if n > pr.force_max:
+            c = pr.force_max / n
+            fx, fy, fz = fx * c, fy * c, fz * c
+        n = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if n > pr.torque_max:
+            c = pr.torque_max / n
+            tx, ty, tz = tx * c, ty * c, tz * c
+        self.w_ext[:] = (fx, fy, fz, tx, ty, tz)
         return self.w_ext

@@ -42,8 +42,10 @@ from teleop.config import doc
 class PassivityParams:
     enabled: bool = field(default=False, metadata=doc("run the passivity controller (the variable damper)"))
     observe: bool = field(default=True, metadata=doc("run the passivity observer (energy in the signals)"))
-    alpha_max_t: float = field(default=200.0, metadata=doc("cap of the translational damper [N s/m]"))
-    alpha_max_r: float = field(default=2.0, metadata=doc("cap of the rotational damper [N m s/rad]"))
+    alpha_max_t: float = field(default=500.0, metadata=doc(
+        "cap of the translational damper [N s/m]: 0.5 M_t / dt; above M_t / dt (1000 for the 1 kg, 1 kHz "
+        "admittance) one step would reverse the velocity"))
+    alpha_max_r: float = field(default=12.5, metadata=doc("cap of the rotational damper [N m s/rad]: 0.5 M_r / dt"))
     v_min: float = field(default=1e-4, metadata=doc("no damping below this port speed [m/s or rad/s]"))
     reset_when_open: bool = field(default=True, metadata=doc("E := 0 while the port is open (not engaged)"))
 

@@ -64,28 +64,40 @@ class MasterArmSim:
         self.healthy, self.fault = True, ""
         self._q_res = 2.0 * np.pi / pr.encoder_counts if pr.encoder_counts > 0 else 0.0
         self._twist = np.zeros(6)
+        self._tau = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._neg_tau_max = -self.tau_max
+        self._neg_b = -self.b
+        self._lo, self._hi = self.arm.q_lower.tolist(), self.arm.q_upper.tolist()
 
     # ---- MasterDevice -----------------------------------------------------------------------
     def read_state(self) -> JointState:
         pr, n = self.params, self.arm.nv
-        q = self.q + (pr.q_noise * self.rng.standard_normal(n) if pr.q_noise > 0 else 0.0)
+        if pr.q_noise > 0:
+            q = self.rng.standard_normal(n)
+            q *= pr.q_noise
+            q += self.q
+        else:
+            q = self.q.copy()
         if self._q_res > 0:
-            q = np.round(q / self._q_res) * self._q_res
-        dq = self.dq + (pr.dq_noise * self.rng.standard_normal(n) if pr.dq_noise > 0 else 0.0)
+            q /= self._q_res
+            np.rint(q, out=q)  # = np.round (half to even)
+            q *= self._q_res
+        if pr.dq_noise > 0:
+            dq = self.rng.standard_normal(n)
+            dq *= pr.dq_noise
+            dq += self.dq
+        else:
+            dq = self.dq.copy()
         if pr.dq_resolution > 0:
-            dq = np.round(dq / pr.dq_resolution) * pr.dq_resolution
-        return JointState(
-            t=self.t,
-            q=np.asarray(q, dtype=float),
-            dq=np.asarray(dq, dtype=float),
-            tau=self.tau_app.copy(),
-            healthy=self.healthy,
-            fault=self.fault,
-        )
+            dq /= pr.dq_resolution
+            np.rint(dq, out=dq)
+            dq *= pr.dq_resolution
+        return JointState(t=self.t, q=q, dq=dq, tau=self.tau_app.copy(), healthy=self.healthy, fault=self.fault)
 
     def write_torque(self, tau: np.ndarray) -> None:
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != self.tau_cmd.shape or not np.all(np.isfinite(tau)):
+        if tau.shape != self.tau_cmd.shape or not np.isfinite(tau).all():
             self.tau_cmd[:] = 0.0  # malformed command: zero torque (never raises)
             return
         self.tau_cmd[:] = tau
@@ -103,22 +115,41 @@ class MasterArmSim:
     def step(self, dt: float | None = None) -> None:
         dt = self.params.dt if dt is None else dt
         m, d, arm = self.model, self.data, self.arm
-        np.clip(self.tau_cmd, -self.tau_max, self.tau_max, out=self.tau_app)
-        if np.any(self.tau_app != self.tau_cmd):
+        tau_app, tau_cmd, q, dq, tmp = self.tau_app, self.tau_cmd, self.q, self.dq, self._tmp
+        np.maximum(tau_cmd, self._neg_tau_max, out=tau_app)  # = np.clip(tau_cmd, -tau_max, tau_max)
+        np.minimum(tau_app, self.tau_max, out=tau_app)
+        if (tau_app != tau_cmd).any():
             self.clip_count += 1
-        arm.update_kinematics(self.q)
-        self._twist[:] = arm.J @ self.dq  # handle twist [v; omega], W-aligned
-        self.w_hand[:] = self.hand.wrench(self.t, arm.p_ee, arm.R_ee, self._twist[:3], self._twist[3:])
-        self.tau_ext[:] = arm.J.T @ self.w_hand  # J^T w
-        tau_f = -self.b * self.dq - self.fc * np.tanh(self.dq / self.params.friction_eps)
-        ddq = pin.aba(m, d, self.q, self.dq, self.tau_app + tau_f + self.tau_ext)
-        self.dq += dt * ddq
-        self.q += dt * self.dq
-        lo, hi = arm.q_lower, arm.q_upper
-        hit = (self.q < lo) | (self.q > hi)
-        if np.any(hit):
-            np.clip(self.q, lo, hi, out=self.q)
-            self.dq[hit] = 0.0
+        arm.update_kinematics(q)
+        J = arm.J
+        twist = self._twist
+        np.dot(J, dq, out=twist)  # handle twist [v; omega], W-aligned
+        self.w_hand[:] = self.hand.wrench(self.t, arm.p_ee, arm.R_ee, twist[:3], twist[3:])
+        tau = self._tau
+        np.dot(self.w_hand, J, out=self.tau_ext)  # J^T w
+        # tau_f = -b dq - f_c tanh(dq / eps), summed as (tau_app + tau_f) + tau_ext
+        np.multiply(self._neg_b, dq, out=tau)
+        np.divide(dq, self.params.friction_eps, out=tmp)
+        np.tanh(tmp, out=tmp)
+        tmp *= self.fc
+        tau -= tmp
+        np.add(tau_app, tau, out=tau)
+        tau += self.tau_ext
+        ddq = pin.aba(m, d, q, dq, tau)
+        ddq *= dt
+        dq += ddq
+        np.multiply(dq, dt, out=tmp)
+        q += tmp
+        hit = False
+        for x, lo, hi in zip(q.tolist(), self._lo, self._hi, strict=True):
+            if x < lo or x > hi:
+                hit = True
+                break
+        if hit:
+            lo, hi = arm.q_lower, arm.q_upper
+            mask = (q < lo) | (q > hi)
+            np.clip(q, lo, hi, out=q)
+            dq[mask] = 0.0
         self.t += dt
 
     def truth(self) -> dict[str, np.ndarray | float]:

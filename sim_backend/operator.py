@@ -32,6 +32,8 @@ Example profile (TOML)::
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,10 +82,15 @@ class OperatorHand:
     def __init__(self, params: HandParams | None = None) -> None:
         self.params = params or HandParams()
         self._starts = np.cumsum([0.0] + [s.duration for s in self.params.segments])[:-1]
+        self._starts_list = self._starts.tolist()  # for bisect (same values as searchsorted)
         self._p_anchor: np.ndarray | None = None
         self._R_anchor = np.eye(3)
         self.w = np.zeros(6)  # last wrench [N, N m]
         self.p_target = np.zeros(3)  # last intended hand position (diagnostics) [m]
+        self._seg_i = -1  # cached active segment (the script is played forwards)
+        self._seg_lo, self._seg_hi = math.inf, -math.inf
+        self._Rt_key: tuple | None = None  # (anchor id, segment index, s) of the cached R_t
+        self._Rt = np.eye(3)
 
     @classmethod
     def from_toml(cls, path: str | Path, overrides: Iterable[str] = ()) -> OperatorHand:
@@ -100,31 +107,63 @@ class OperatorHand:
 
     def segment(self, t: float) -> tuple[HandSegment, float]:
         """Active segment at t and the time since it began."""
-        i = max(int(np.searchsorted(self._starts, t, side="right")) - 1, 0)
-        return self.params.segments[i], t - float(self._starts[i])
+        i = self._segment_index(t)
+        return self.params.segments[i], t - self._starts_list[i]
+
+    def _segment_index(self, t: float) -> int:
+        if not self._seg_lo <= t < self._seg_hi:  # cache miss (a new segment): bisect the starts
+            st = self._starts_list
+            i = max(bisect_right(st, t) - 1, 0)
+            self._seg_i = i
+            self._seg_lo = st[i] if i > 0 else -math.inf
+            self._seg_hi = st[i + 1] if i + 1 < len(st) else math.inf
+        return self._seg_i
 
     def wrench(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        seg, tau_s = self.segment(t)
-        w, pr = self.w, self.params
-        if seg.kind in ("release", "none"):
+        i = self._segment_index(t)
+        seg = self.params.segments[i]
+        w, pr, kind = self.w, self.params, seg.kind
+        if kind == "release" or kind == "none":
             self._p_anchor = None
             w[:] = 0.0
             return w
-        if seg.kind == "wrench":
+        if kind == "wrench":
             w[:3], w[3:] = seg.force, seg.torque
             return w
         if self._p_anchor is None:  # grasp: anchor where the handle is
             self._p_anchor, self._R_anchor = p.copy(), R.copy()
-        s = 0.0 if seg.kind == "hold" else 1.0
-        if seg.kind == "move":
-            s = _quintic(tau_s / seg.move_time) if seg.move_time > 0 else 1.0
-        self.p_target[:] = self._p_anchor + s * np.asarray(seg.offset)
-        R_t = exp_so3(s * np.asarray(seg.rot_offset)) @ self._R_anchor
-        f = pr.stiffness_t * (self.p_target - p)
-        if seg.kind == "push":
-            n = float(np.linalg.norm(f))
+            self._Rt_key = None
+        s = 0.0 if kind == "hold" else 1.0
+        if kind == "move":
+            s = _quintic((t - self._starts_list[i]) / seg.move_time) if seg.move_time > 0 else 1.0
+        key = (id(self._p_anchor), i, s)
+        if key != self._Rt_key:  # the intended pose changes only while a move is under way
+            self.p_target[:] = self._p_anchor + s * np.asarray(seg.offset)
+            self._Rt = exp_so3(s * np.asarray(seg.rot_offset)) @ self._R_anchor
+            self._Rt_key = key
+        tx, ty, tz = self.p_target.tolist()
+        px, py, pz = p.tolist()
+        kt = pr.stiffness_t
+        fx, fy, fz = kt * (tx - px), kt * (ty - py), kt * (tz - pz)
+        if kind == "push":
+            n = math.sqrt(fx * fx + fy * fy + fz * fz)
             if n > seg.force_max:
-                f *= seg.force_max / n
-        w[:3] = f - pr.damping_t * v
-        w[3:] = pr.stiffness_r * log_so3(R_t @ R.T) - pr.damping_r * omega
+                c = seg.force_max / n
+                fx, fy, fz = fx * c, fy * c, fz * c
+        rx, ry, rz = _log_so3(self._Rt @ R.T)
+        vx, vy, vz = v.tolist()
+        ox, oy, oz = omega.tolist()
+        dt_, kr, dr = pr.damping_t, pr.stiffness_r, pr.damping_r
+        w[:] = (fx - dt_ * vx, fy - dt_ * vy, fz - dt_ * vz, kr * rx - dr * ox, kr * ry - dr * oy, kr * rz - dr * oz)
         return w
+
+
+def _log_so3(R: np.ndarray) -> tuple[float, float, float]:
+    """teleop.lie.log_so3 (same formula and branches) in scalar arithmetic."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
+    theta = math.acos(cos_t)
+    if theta < 1e-9 or math.pi - theta < 1e-6:
+        return tuple(log_so3(R).tolist())
+    c = theta / (2.0 * math.sin(theta))
+    return c * (r21 - r12), c * (r02 - r20), c * (r10 - r01)

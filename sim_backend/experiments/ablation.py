@@ -4,9 +4,10 @@ command along +x, with and without the saturation filter (the interaction filter
 The controller's robust integral keeps raising the push (and the rotor thrusts) until its anti-windup
 bound ``controller.nu_p_max``. "Commanded" thrust is ||T_i|| of the allocation before the clip to
 T_max (``T_max - thrust_margin``). "Within its bounds" means the off-push-axis errors (y, z) within
-e_p^M and the attitude error within theta_R, from ``SETTLE_S`` after engaging (along x the vehicle is blocked by the wall, so e_x is
-beyond its bound by design: that is the interaction feedback). The full version also runs both
-cases with ``nu_p_max = 30 N`` (a larger integral authority), to show where each claim breaks.
+e_p^M and the attitude error within theta_R, from ``SETTLE_S`` after engaging (along x the vehicle is
+blocked by the wall, so e_x is beyond its bound by design: that is the interaction feedback).
+The full version also runs both cases with ``nu_p_max = 30 N`` (a larger integral authority), to
+show where each claim breaks.
 """
 
 from __future__ import annotations

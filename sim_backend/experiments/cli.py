@@ -1,6 +1,7 @@
 """``teleop scenario list | run NAME [--out DIR] [--seed N] [--set k=v] [--short] | run --all | report``.
 
-``run`` writes ``<out>/<name>/metrics.json`` and the PNG figures (default out: ``scenario_runs``),
+``run`` writes ``<out>/<name>/metrics.json`` and the PNG figures (default out: ``scenario_runs``, and
+``scenario_runs/short`` with ``--short``),
 prints a one-screen summary and exits 1 if a claim failed. ``report`` runs nothing: it reads the
 ``metrics.json`` files under ``--runs`` and writes ``docs/results.md`` with the claims table and
 the figures (copied to ``docs/figures/``).
@@ -30,11 +31,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("teleop scenario run: give a NAME or --all")
         return 2
     todo = registry.names() if args.all else [args.name]
+    out = Path(args.out) / "short" if args.short and args.out == str(DEFAULT_OUT) else Path(args.out)
     ok = True
     for n in todo:
         spec = registry.get(n)
         res = run_experiment(spec, short=args.short, seed=args.seed, overrides=tuple(args.overrides),
-                             out_dir=Path(args.out) / n)
+                             out_dir=out / n)
         print(summary(res), flush=True)
         ok = ok and res.passed
     return 0 if ok else 1

@@ -4,8 +4,9 @@ feedback moves it and the master follows the deviation.
 
 Per pull window (from the pull's start to the next pull's start, so the controller's rebound after
 the release counts too: it is a displacement as well), over the samples where the error exceeds its
-bound (the pulled axis for forces) and feedback is rendered: the cosine between the feedback force and the position error
-e_p = p - p_d (W), and between the feedback torque and the attitude error log(R R_d^T) (W). The CBF
+bound (the pulled axis for forces) and feedback is rendered: the cosine between the feedback force
+and the position error e_p = p - p_d (W), and between the feedback torque and the attitude error
+log(R R_d^T) (W). The CBF
 renders feedback only while the error is beyond its bound *and not already recovering*, so the share of
 out-of-bound samples with feedback is reported too. The paper's gains are 5x in V.C.
 """
@@ -78,7 +79,8 @@ def metrics(runs: dict[str, Run]) -> tuple[dict, list[Claim]]:
                     "force_cos_fraction": fr, "samples_over_bound": int(mp.sum()),
                     "handle_cos_median": float(np.nanmedian(cos_h[mp]))}
             claims.append(Claim(f"pull{k}_{_label(d)}_force_direction",
-                                f"pull {k} ({_label(d)}): feedback force || e_p (cos > {COS_MIN}) while |e_p| > e_p^M and rendered",
+                                f"pull {k} ({_label(d)}): feedback force || e_p (cos > {COS_MIN}) "
+                                "while |e_p| > e_p^M and rendered",
                                 fr, ">=", FRACTION_MIN, "fraction"))
         mr = m & over_R & (np.linalg.norm(w[:, 3:], axis=1) > 0)
         rec["torque_rendered_fraction"] = float(mr.sum() / max(1, (m & over_R).sum()))

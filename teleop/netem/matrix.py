@@ -268,9 +268,9 @@ def checks(r: dict[str, Any], p: MatrixParams, sched_slack_s: float = 0.05) -> d
         "one_way_est_within_bound": all(abs(r[k] - model_ow) <= r["one_way_bound_ms"] + ow_late
                                         for k in ("up_est_p50_ms", "down_est_p50_ms")),
         "thrust_within_T_max": r["thrust_max_N"] <= p.t_max,
-        # a scheduling stall of a non-RT process > 100 ms is a legitimate HOLD (the fail-safe): counted
-        "engaged_and_reached_wall": r["engaged_s"] > 1.5 and (r["wall_reached"] or r["spurious_holds"] > 0
-                                                              and r["max_cmd_gap_ms"] > 1e3 * p.cmd_timeout_s),
+        "engaged_and_reached_wall": r["wall_reached"],
+        # a HOLD outside a cut is legitimate only if the commands really went stale (a host stall > 100 ms)
+        "holds_explained": r["spurious_holds"] == 0 or r["max_cmd_gap_ms"] > 1e3 * p.cmd_timeout_s,
         "e_p_within_bounds": r["e_p_max_free_m"] <= p.e_p_max and r["e_p_max_tangential_m"] <= p.e_p_max
         and r["contact_lead_max_m"] <= p.lead_max and not r["e_p_max_hold_m"] > 2 * p.e_p_max,
         "feedback_bounded": r["feedback_finite"] and r["feedback_max_N"] <= p.feedback_max
@@ -308,12 +308,28 @@ def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> int:
     return proc.returncode
 
 
-def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None) -> dict[str, Any]:
+def stalled_before_contact(r: dict[str, Any], p: MatrixParams) -> bool:
+    """A scheduling stall of a non-RT station or of the userspace forwarder made the commands stale
+    (a correct HOLD) before the tool reached the wall: the cell says nothing about contact; rerun it."""
+    return not r["wall_reached"] and r["spurious_holds"] > 0 and r["max_cmd_gap_ms"] > 1e3 * p.cmd_timeout_s
+
+
+def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None, attempts: int = 2) -> dict[str, Any]:
+    """Run one cell (again, up to ``attempts`` times, if a host stall made it inconclusive)."""
+    p = p or MatrixParams()
+    for k in range(attempts):
+        r = _run_once(cell, out if k == 0 else out / f"attempt{k + 1}", p)
+        r["attempt"] = k + 1
+        if not stalled_before_contact(r, p):
+            break
+    return r
+
+
+def _run_once(cell: Cell, out: Path, p: MatrixParams) -> dict[str, Any]:
     """Run one cell in fresh namespaces (removed on exit, also on errors) and analyse it."""
     from teleop.demo import raise_priority
     from teleop.netem.topology import two_hosts
 
-    p = p or MatrixParams()
     out.mkdir(parents=True, exist_ok=True)
     text, duration = operator_toml(cell, p)
     (out / "operator.toml").write_text(text)
@@ -381,7 +397,8 @@ COLUMNS = (
     ("max e_p free / tangential / lead / hold [cm]", lambda r: " / ".join(
         f"{r[k] * 100:.1f}" for k in ("e_p_max_free_m", "e_p_max_tangential_m", "contact_lead_max_m",
                                       "e_p_max_hold_m"))),
-    ("max cmd gap [ms] / spurious HOLDs", lambda r: f"{r['max_cmd_gap_ms']:.0f} / {r['spurious_holds']}"),
+    ("max cmd gap [ms] / stall HOLDs / run", lambda r: f"{r['max_cmd_gap_ms']:.0f} / {r['spurious_holds']} / "
+                                                       f"{r.get('attempt', 1)}"),
     ("max feedback master / aerial [N]", lambda r: f"{r['feedback_max_N']:.2f} / {r['w_filt_max_N']:.2f}"),
     ("cut: HOLD after last rx [ms] / link back [s] / left HOLD to", _cut_text),
     ("ok", lambda r: "yes" if r["ok"] else "NO"),

@@ -38,6 +38,7 @@ class FakeAutopilot:
         self.calls: list[str] = []
         self.R_d = None
         self.released = False
+        self.landed = False
 
     def read_state(self):
         return self.sim.read_state()
@@ -65,7 +66,7 @@ class FakeAutopilot:
     def engage_status(self):
         ok = (self.engaged_at is not None and self.delay_s is not None and not self.released
               and self.sim.t - self.engaged_at >= self.delay_s)
-        return EngageStatus(ready=ok, armed=True, landed=False, detail="" if ok else "waiting for OFFBOARD")
+        return EngageStatus(ready=ok, armed=True, landed=self.landed, detail="" if ok else "waiting for OFFBOARD")
 
     def drain_events(self):
         return []
@@ -89,13 +90,13 @@ def test_sim_backend_is_not_engageable_and_engages_at_once():
     ls = build_lockstep("push_and_slide", "push_short")
     assert not ls.aerial.session.engageable
     ls.run(1.2)  # push_short engages at t = 1.0
-    assert ls.aerial.state == "ENGAGED" and ls.aerial.engaging == ""
+    assert ls.aerial.state == "ENGAGED" and ls.aerial.session.phase == ""
 
 
 def test_handover_then_engaged_and_disengage_hands_back():
     ls, fake = lockstep_with(0.5, ("station.session.arm=true",))
     ls.run(1.3)
-    assert ls.aerial.state == "IDLE" and ls.aerial.engaging == "handover"
+    assert ls.aerial.state == "IDLE" and ls.aerial.session.phase == "handover"
     assert fake.calls == ["engage(arm=True)"]
     ls.run(0.3)  # 0.5 s after the engage press (+ one period)
     assert ls.aerial.state == "ENGAGED"
@@ -108,11 +109,44 @@ def test_no_handover_within_timeout_aborts_and_needs_a_fresh_engage():
     ls, fake = lockstep_with(None, ("station.session.timeout_s=2.0",))
     ls.run(3.2)  # engaged at 1.0 s, timeout 2 s
     codes = [c for _, s, c in ls.aerial.transitions]
-    assert ls.aerial.state == "IDLE" and ls.aerial.engaging == "" and "teleop.engaged" not in codes
+    assert ls.aerial.state == "IDLE" and ls.aerial.session.phase == "" and "teleop.engaged" not in codes
     assert fake.calls == ["engage(arm=False)", "disengage"]
     fake.delay_s = 0.0  # the autopilot would accept now, but the operator is still pressing engage:
     ls.run(1.0)  # no retry without a fresh press
     assert ls.aerial.state == "IDLE" and fake.calls.count("engage(arm=False)") == 1
+
+
+def test_takeoff_when_handed_over_on_the_ground_then_engaged_at_height():
+    ls, fake = lockstep_with(0.2, ("station.session.takeoff_height_m=0.3",))
+    fake.landed = True  # (the lockstep sim hovers at 1.2 m; only the reported landed state matters here)
+    ls.run(1.3)
+    assert ls.aerial.session.phase == "takeoff"
+    z_target = ls.aerial.session.takeoff_z  # the height at the handover + 0.3 m
+    z = [ls.sim.read_state().p_world[2]]
+    for _ in range(40):
+        ls.run(0.1)
+        z.append(ls.sim.read_state().p_world[2])
+    codes = [c for _, s, c in ls.aerial.transitions]
+    assert ls.aerial.state == "ENGAGED" and codes[-1] == "teleop.engaged"
+    assert abs(z[-1] - z_target) < 0.02  # climbed the takeoff height
+    assert max(z) < z_target + 0.02  # without overshoot worth the name
+
+
+def test_stale_command_during_takeoff_holds_in_offboard():
+    ls, fake = lockstep_with(0.2, ("station.session.takeoff_height_m=0.3",))
+    fake.landed = True
+    ls.run(1.5)
+    assert ls.aerial.session.phase == "takeoff"
+    ls.net.set(loss=1.0)
+    ls.run(0.3)
+    assert ls.aerial.state == "HOLD" and ls.aerial.transitions[-1][2] == "cmd.stale"
+    assert "disengage" not in fake.calls  # the station keeps flying (holding), as when ENGAGED
+    z_hold = ls.aerial.core.desired.p_d[2]
+    ls.run(1.0)  # the climb stops: p_d only follows the braking vehicle a little (interaction filter)
+    assert ls.aerial.state == "HOLD" and abs(ls.aerial.core.desired.p_d[2] - z_hold) < 0.03
+    z_hold = ls.aerial.core.desired.p_d[2]
+    ls.run(1.0)
+    assert abs(ls.aerial.core.desired.p_d[2] - z_hold) < 1e-3
 
 
 def test_autopilot_taking_control_back_leaves_engaged():
@@ -133,8 +167,10 @@ START_Z = 1.2  # push_and_slide's p0_world z
 GEAR = 0.25  # emulator: body-origin height when landed with a scenario
 COM_OF_LOSS_T = 1.0
 T_MAX = 10.0
+STATE_TIMEOUT = 0.5
+COMMAND_TIMEOUT = 0.3
 
-# The operator: push_and_slide's motions, re-timed for a PX4 engage (handover + takeoff take ~5-8 s),
+# The operator: push_and_slide's motions, re-timed for a PX4 engage (handover + takeoff take ~6-9 s),
 # then a disengage and a second engage in the air.
 OPERATOR = """
 duration_s = 60.0
@@ -143,10 +179,10 @@ t = 2.0
 engage = true
 mode = "position"
 [[input]]
-t = 21.0
+t = 23.0
 engage = false
 [[input]]
-t = 24.0
+t = 26.0
 engage = true
 mode = "position"
 [hand]
@@ -154,7 +190,7 @@ stiffness_t = 200.0
 damping_t = 8.0
 [[hand.segments]]
 kind = "hold"
-duration = 11.0
+duration = 13.0
 [[hand.segments]]
 kind = "move"
 duration = 5.0
@@ -180,8 +216,22 @@ def px4_station_pair(out: Path, emulator_port: int, *, operator_toml: str, extra
     aerial = ("--backend", "px4", "--duration", "120",
               "--set", f'px4.url="udpout:127.0.0.1:{emulator_port}"',
               "--set", "station.session.arm=true",
+              # allowances for a loaded 2-core machine running three Python processes (gaps of 0.2 s in
+              # ODOMETRY and > 0.1 s in commands were seen to FAULT / HOLD the station): state_timeout
+              # 0.2 -> 0.5 s, command_timeout 0.1 -> 0.3 s (the 0.1 s HOLD is tested in tests/integration)
+              "--set", f"px4.state_timeout={STATE_TIMEOUT}",
+              "--set", f"station.command_timeout_s={COMMAND_TIMEOUT}",
               "--set", f"station.session.takeoff_height_m={START_Z - GEAR}", *extra)
     return StationPair(out, operator=str(op), vehicle_id="px4itest", aerial_args=aerial)
+
+
+def raise_priority_of(pid: int) -> None:
+    """What teleop.demo.raise_priority does for the stations (nice -10 where allowed), for the emulator:
+    otherwise other raised-priority processes on a shared machine starve it (1.5 s heartbeat gaps seen)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0) - 10)
+    except OSError:
+        pass
 
 
 def flown_periods(pair: StationPair) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -216,12 +266,13 @@ def transitions(pair: StationPair) -> list[str]:
 def test_station_on_px4_push_slide_disengage_kill(emulator, monitor, tmp_path):
     emu, port = emulator("--scenario", "push_and_slide", "--com-of-loss-t", str(COM_OF_LOSS_T),
                          "--com-obl-rc-act", "0")
+    raise_priority_of(emu.p.pid)  # the autopilot gets the stations' priority (they run at nice -10)
     mon = monitor(port)
     pair = px4_station_pair(tmp_path, port, operator_toml=OPERATOR)
     try:
         t_eng = pair.wait_state("aerial", "ENGAGED", timeout=30)
         time.sleep(0.5)
-        t_idle = pair.wait_state("aerial", "IDLE", timeout=30)  # the operator disengages at t = 21 s
+        t_idle = pair.wait_state("aerial", "IDLE", timeout=30)  # the operator disengages at t = 23 s
         assert wait_for(lambda: "mode AUTO.LOITER (commanded)" in emu.text(), 3.0), emu.text()[-2000:]
         pair.wait_state("aerial", "ENGAGED", timeout=15)  # engaged again, in the air
         hb = mon.wait("HEARTBEAT", lambda m: mp.decode_custom_mode(m.custom_mode)[0] == mp.MAIN_OFFBOARD)
@@ -241,6 +292,9 @@ def test_station_on_px4_push_slide_disengage_kill(emulator, monitor, tmp_path):
     print("\n".join(events))
     print(f"engaged after {t_eng:.1f} s, idle after {t_idle:.1f} s more; failsafe {t_switch - t_kill:.2f} s "
           f"after the kill")
+
+    recovered = [i for i, e in enumerate(events) if "backend.recovered" in e]
+    assert not any("backend.fault" in e for e in events[(recovered or [0])[0]:]), events  # no fault in flight
 
     # handover as PX4 wants it: OFFBOARD (once, by us), armed by the arm command, then LOITER on disengage
     assert "mode OFFBOARD (commanded)" in log and "armed (arm command)" in log, log[-2000:]
@@ -287,7 +341,7 @@ def test_emulator_hosts_a_scenario_landed_below_its_start():
     assert [pl.name for pl in sim.world.config.planes] == ["floor", "wall"]
     st = sim.read_state()
     assert np.allclose(st.p_world, [0.3, 0.0, GEAR], atol=0.01)  # below push_and_slide's p0 (0.3, 0, 1.2)
-    assert np.allclose(sim.actuators.thrust if hasattr(sim.actuators, "thrust") else 0.0, 0.0)
+    assert np.all(sim.actuators.thrust == 0.0)  # rotors at rest: PX4 boots disarmed
     assert sim.params.mass == pytest.approx(load_vehicle().mass * 1.03)  # the scenario's mismatch
 
 

@@ -7,6 +7,13 @@ worst corner (100 ms, 5 %) and the cut at 20 ms; the extremes bound the others, 
 figure grows monotonically with delay and loss. The other cells are marked slow and skipped unless
 OMNITELEOP_NETEM_FULL=1; `teleop netem-matrix` runs them all (about 5 minutes).
 
+Host stalls: the stations are ordinary (nice -10, not real-time) processes and the emulator forwards
+packets in a Python process; on a loaded 2-core machine one of them occasionally stalls for > 100 ms
+(measured: master send gaps of 70-105 ms, forwarder delays of 190-460 ms). The aerial station then
+HOLDs, correctly. Such a HOLD must be explained by a measured command gap > 100 ms, and if it came
+before the tool reached the wall the cell says nothing about contact, so `run_cell` runs it once more
+(column "run" in the table).
+
 Facts per cell, tolerances stated (scheduling on a shared 2-core machine only adds latency):
 - RTT p50 from our latency stamps (LatencyTracker on each station's recorded receive times and stamps)
   within [-(2 ms + 2.5 %), +(10 ms + 10 %)] of the emulator model's RTT median for this impairment
@@ -56,6 +63,7 @@ def test_station_matrix_cell(cell, tmp_path):
     assert c["one_way_true_matches"], figures
     assert c["one_way_est_within_bound"], figures
     assert c["thrust_within_T_max"], r["thrust_max_N"]
+    assert c["holds_explained"], figures
     assert c["engaged_and_reached_wall"], figures
     assert c["e_p_within_bounds"], figures
     assert c["feedback_bounded"], figures
