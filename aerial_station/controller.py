@@ -67,15 +67,16 @@ class Controller:
         self.nu_p = self.nu[:3]  # views
         self.nu_R = self.nu[3:]
         self._s = (0.0,) * 6  # filtered errors [s_p; s_R]
-        self._dxi = np.zeros(6)
         self.J_tuple = tuple(float(x) for x in vehicle.inertia)
         self.gains_tuple = tuple(float(x) for x in (*params.K_p, *params.K_v, *params.K_R, *params.K_Om))
         self.ki_tuple = tuple(float(x) for x in (*params.k_ip, *params.k_iR))
         self.e_p = np.zeros(3)
         self.e_R = np.zeros(3)
-        self.w = np.zeros(6)
-        self.w0 = np.zeros(6)
-        self.G = np.zeros((6, 6))
+        # [G | w0 | w] in one (6, 8) buffer: the core maps all three through B^+ with a single matmul
+        self.Gw = np.zeros((6, 8))
+        self.G = self.Gw[:, :6]
+        self.w0 = self.Gw[:, 6]
+        self.w = self.Gw[:, 7]
         self._mg = np.array([0.0, 0.0, self.m * GRAVITY])
 
     def reset(self) -> None:
@@ -131,19 +132,19 @@ class Controller:
         t1 = (w2 * j3 - w3 * j2) - J1 * (w2 * q3 - w3 * q2) - KR1 * eR1 - KO1 * eO1 - m1
         t2 = (w3 * j1 - w1 * j3) - J2 * (w3 * q1 - w1 * q3) - KR2 * eR2 - KO2 * eO2 - m2
         t3 = (w1 * j2 - w2 * j1) - J3 * (w1 * q2 - w2 * q1) - KR3 * eR3 - KO3 * eO3 - m3
-        self.w0[:] = (r00 * gx + r10 * gy + r20 * gz, r01 * gx + r11 * gy + r21 * gz,
-                      r02 * gx + r12 * gy + r22 * gz, t1, t2, t3)
+        w01, w02, w03 = r00 * gx + r10 * gy + r20 * gz, r01 * gx + r11 * gy + r21 * gz, r02 * gx + r12 * gy + r22 * gz
+        a1, a2, a3 = dv_d.tolist()
+        b1, b2, b3 = dOm_d.tolist()
+        # w = w0 + G dxi_d, G = blockdiag(m R^T, J Psi) (eq. 2); one write fills G, w0 and w
+        self.Gw[:] = (
+            (m * r00, m * r10, m * r20, 0.0, 0.0, 0.0, w01, w01 + m * (r00 * a1 + r10 * a2 + r20 * a3)),
+            (m * r01, m * r11, m * r21, 0.0, 0.0, 0.0, w02, w02 + m * (r01 * a1 + r11 * a2 + r21 * a3)),
+            (m * r02, m * r12, m * r22, 0.0, 0.0, 0.0, w03, w03 + m * (r02 * a1 + r12 * a2 + r22 * a3)),
+            (0.0, 0.0, 0.0, J1 * P00, J1 * P01, J1 * P02, t1, t1 + J1 * (P00 * b1 + P01 * b2 + P02 * b3)),
+            (0.0, 0.0, 0.0, J2 * P10, J2 * P11, J2 * P12, t2, t2 + J2 * (P10 * b1 + P11 * b2 + P12 * b3)),
+            (0.0, 0.0, 0.0, J3 * P20, J3 * P21, J3 * P22, t3, t3 + J3 * (P20 * b1 + P21 * b2 + P22 * b3)),
+        )
         G = self.G
-        G[0, :3] = (m * r00, m * r10, m * r20)
-        G[1, :3] = (m * r01, m * r11, m * r21)
-        G[2, :3] = (m * r02, m * r12, m * r22)
-        G[3, 3:] = (J1 * P00, J1 * P01, J1 * P02)
-        G[4, 3:] = (J2 * P10, J2 * P11, J2 * P12)
-        G[5, 3:] = (J3 * P20, J3 * P21, J3 * P22)
-        self._dxi[:3] = dv_d
-        self._dxi[3:] = dOm_d
-        np.matmul(G, self._dxi, out=self.w)
-        self.w += self.w0
         return self.w, self.w0, G
 
     @property

@@ -30,7 +30,7 @@ from aerial_station.feedback import FeedbackFilter, FeedbackWrench
 from aerial_station.interaction_filter import InteractionFilter
 from aerial_station.params import AerialCoreParams
 from aerial_station.reference import DesiredState
-from aerial_station.saturation_filter import SaturationFilter, nominal_jerk
+from aerial_station.saturation_filter import SaturationFilter
 from aerial_station.vehicle import VehicleParams
 from teleop.lie import GRAVITY
 
@@ -76,20 +76,22 @@ class AerialCore:
         self.dob = WrenchObserver(vehicle, p.dob)
         self.desired = DesiredState()
         n = vehicle.n_rotors
-        self.A = np.zeros((n, 2, 6))
-        self.b = np.zeros((n, 2))
-        self.T = np.zeros((n, 2))
-        self._A2, self._b2, self._T2 = self.A.reshape(2 * n, 6), self.b.reshape(2 * n), self.T.reshape(2 * n)
+        # B^+ [G | w0 | w] in one matmul: columns [A_i (eq. 4) | b_i | T_i], as (n_r, 2, .) views
+        self._ABT = np.zeros((2 * n, 8))
+        self.A = self._ABT[:, :6].reshape(n, 2, 6)
+        self.b = self._ABT[:, 6].reshape(n, 2)
+        self.T = self._ABT[:, 7].reshape(n, 2)
         self.jerk_nom = np.zeros(6)
         self._fallback_jerk = np.zeros(6)
-        self._zero6 = np.zeros(6)
         self._xi_c = np.zeros(6)
         self._w_cmd = np.zeros(6)
         self._w_applied = np.zeros(6)
-        self.diag = Diagnostics(e_p=self.ctrl.e_p, e_R=self.ctrl.e_R)  # views of the controller's errors
+        # views of the controller's errors and of stage 1's slack
+        self.diag = Diagnostics(e_p=self.ctrl.e_p, e_R=self.ctrl.e_R, slack=self.inter.slack)
         hover = self.alloc.wrench_to_rotors(np.array([0.0, 0.0, vehicle.mass * GRAVITY, 0.0, 0.0, 0.0]))
+        self._thrust_tilt = np.array(hover)  # rows: thrust, tilt (one write per period)
         self.out = CoreOutput(
-            thrust=hover[0].copy(), tilt=hover[1].copy(), wrench_body=np.zeros(6),
+            thrust=self._thrust_tilt[0], tilt=self._thrust_tilt[1], wrench_body=np.zeros(6),
             feedback_body=np.zeros(6), feedback_world=np.zeros(6), filter_feedback=self.fb.out,
             diag=self.diag,
         )
@@ -141,27 +143,31 @@ class AerialCore:
             xi_1 = r1.xi
             d.interaction_active, d.interaction_feasible = r1.active, r1.feasible
             d.interaction_status = r1.status
-            d.slack[:] = r1.slack
+            if d.slack is not r1.slack:
+                d.slack[:] = r1.slack
         else:
             xi_1 = xi_c
             d.interaction_active, d.interaction_feasible, d.interaction_status = False, True, "disabled"
             d.slack[:] = 0.0
 
-        # controller at the current desired state: w0, G (eq. 2) and A_i, b_i (eq. 4)
+        # controller at the current desired state: w0, G (eq. 2) and A_i, b_i (eq. 4), T_i = A_i dxi_e + b_i
         xd, dxd = ds.xi_d, ds.dxi_d
-        w, w0, G = self.ctrl.compute(p, v, R, omega, ds.p_d, xd[:3], ds.R_d, xd[3:], dxd[:3], dxd[3:])
-        Bp = self.alloc.B_pinv  # rows (2i, 2i+1) = E_i B^+, so 2-D products fill the (n_r, 2, .) views
-        np.matmul(Bp, G, out=self._A2)
-        np.matmul(Bp, w0, out=self._b2)
-        np.matmul(Bp, w, out=self._T2)  # T_i = A_i dxi_e + b_i
+        self.ctrl.compute(p, v, R, omega, ds.p_d, xd[:3], ds.R_d, xd[3:], dxd[:3], dxd[3:])
+        G, w0 = self.ctrl.G, self.ctrl.w0
+        np.matmul(self.alloc.B_pinv, self.ctrl.Gw, out=self._ABT)
 
-        # stage 2: saturation filter (eq. 22-28)
+        # stage 2: saturation filter (eq. 22-28); nominal jerk (eq. 22-23) as in nominal_jerk()
         sp = prm.saturation
-        nominal_jerk(xi_1, ds.xi_d, ds.dxi_d, sp.T_c1, sp.T_c2, out=self.jerk_nom)
+        c1, c2 = sp.T_c1, sp.T_c2
+        self.jerk_nom[:] = [((a - e) / c1 - de) / c2
+                            for a, e, de in zip(xi_1.tolist(), xd.tolist(), dxd.tolist(), strict=True)]
         if prm.saturation_filter_enabled:
-            np.divide(ds.dxi_d, -sp.T_c2, out=self._fallback_jerk)  # fallback: desired accel -> 0
-            r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self.vehicle.T_max, self._fallback_jerk)
+            r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self.vehicle.T_max)
             jerk_2 = r2.jerk
+            if not r2.feasible:  # fallback: desired accel -> 0 (zero jerk if that is not finite)
+                np.divide(dxd, -c2, out=self._fallback_jerk)
+                if np.all(np.isfinite(self._fallback_jerk)):
+                    jerk_2[:] = self._fallback_jerk
             d.saturation_active, d.saturation_feasible = r2.active, r2.feasible
             d.saturation_status = r2.status
         else:
@@ -183,21 +189,21 @@ class AerialCore:
 
         # integrate the desired state, then command w = w0 + G dxi_d (eq. 2) and allocate (eq. 3)
         ds.step(jerk_2, self.dt)
-        np.matmul(G, ds.dxi_d, out=self._w_cmd)
-        self._w_cmd += w0
+        w_cmd = self._w_cmd
+        np.matmul(G, ds.dxi_d, out=w_cmd)
+        w_cmd += w0
         self.ctrl.integrate(self.dt)
-        pl = (self.alloc.B_pinv @ self._w_cmd).tolist()
-        thrust = [math.hypot(pl[k], pl[k + 1]) for k in range(0, len(pl), 2)]
-        T_max, T_min = self.vehicle.T_max, self.vehicle.T_min
+        pl = (self.alloc.B_pinv @ w_cmd).tolist()
         if not math.isfinite(sum(pl)):  # overflow / NaN reaching the allocation
             return self._reject()
+        thrust = [math.hypot(pl[k], pl[k + 1]) for k in range(0, len(pl), 2)]
+        T_max, T_min = self.vehicle.T_max, self.vehicle.T_min
         d.thrust_margin = T_max - max(thrust)
         if prm.clip_thrust:
             thrust = [T_max if x > T_max else (T_min if x < T_min else x) for x in thrust]
-        o.thrust[:] = thrust
-        o.tilt[:] = [math.atan2(pl[k + 1], pl[k]) for k in range(0, len(pl), 2)]
-        o.wrench_body[:] = self._w_cmd
-        self._w_applied[:] = self._w_cmd
+        self._thrust_tilt[:] = (thrust, [math.atan2(pl[k + 1], pl[k]) for k in range(0, len(pl), 2)])
+        o.wrench_body[:] = w_cmd
+        self._w_applied[:] = w_cmd
         return o
 
     def _reject(self) -> CoreOutput:

@@ -63,32 +63,23 @@ class FeedbackFilter:
         self.params = p = params or FeedbackParams()
         self.K1 = np.array(p.K1, dtype=float)
         self.K2 = np.array(p.K2, dtype=float)
-        self.out = FeedbackWrench()
-        self._cue = np.zeros((6, 2))
-        self._body = np.zeros((6, 2))
-        self._K12 = np.stack([self.K1, self.K2], axis=1)
-
+        # the six parts are the rows of one buffer [K1 w_filt1, K2 w_filt2, sum (B1) | the same in W]
+        self._buf = np.zeros((6, 6))
+        self.out = FeedbackWrench(*self._buf)
+        self._cue = np.zeros((2, 6))  # rows a_1 (eq. 29), a_2 (eq. 30)
+        self._cue_scale = np.array([[1.0 / p.T_h], [p.T_h]])
+        self._K12 = np.stack([self.K1, self.K2])
+        self._body3 = self._buf[:3].reshape(3, 2, 3)  # [force; torque] halves of the three body rows
+        self._world3 = self._buf[3:].reshape(3, 2, 3)
 
     def compute(self, G, R, xi_1, xi_c, jerk_2, jerk_nom) -> FeedbackWrench:
-        o, T_h = self.out, self.params.T_h
-        cue = self._cue  # columns a_1 (eq. 29), a_2 (eq. 30)
-        np.subtract(xi_1, xi_c, out=cue[:, 0])
-        cue[:, 0] /= T_h
-        np.subtract(jerk_2, jerk_nom, out=cue[:, 1])
-        cue[:, 1] *= T_h
-        body = self._body
-        np.matmul(G, cue, out=body)
-        body *= self._K12  # columns K1 w_filt1, K2 w_filt2
-        (i0, s0), (i1, s1), (i2, s2), (i3, s3), (i4, s4), (i5, s5) = body.tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
-        iw = (r00 * i0 + r01 * i1 + r02 * i2, r10 * i0 + r11 * i1 + r12 * i2, r20 * i0 + r21 * i1 + r22 * i2,
-              r00 * i3 + r01 * i4 + r02 * i5, r10 * i3 + r11 * i4 + r12 * i5, r20 * i3 + r21 * i4 + r22 * i5)
-        sw = (r00 * s0 + r01 * s1 + r02 * s2, r10 * s0 + r11 * s1 + r12 * s2, r20 * s0 + r21 * s1 + r22 * s2,
-              r00 * s3 + r01 * s4 + r02 * s5, r10 * s3 + r11 * s4 + r12 * s5, r20 * s3 + r21 * s4 + r22 * s5)
-        o.interaction_body[:] = (i0, i1, i2, i3, i4, i5)
-        o.saturation_body[:] = (s0, s1, s2, s3, s4, s5)
-        o.total_body[:] = (i0 + s0, i1 + s1, i2 + s2, i3 + s3, i4 + s4, i5 + s5)  # eq. (31)
-        o.interaction_world[:] = iw
-        o.saturation_world[:] = sw
-        o.total_world[:] = [a + b for a, b in zip(iw, sw, strict=True)]
-        return o
+        """Eq. (29-31) with a fixed handful of NumPy calls (both parts at once)."""
+        cue, buf = self._cue, self._buf
+        np.subtract(xi_1, xi_c, out=cue[0])
+        np.subtract(jerk_2, jerk_nom, out=cue[1])
+        cue *= self._cue_scale
+        np.matmul(cue, G.T, out=buf[:2])  # rows (G a_1)^T, (G a_2)^T
+        buf[:2] *= self._K12
+        np.add(buf[0], buf[1], out=buf[2])  # eq. (31)
+        np.matmul(self._body3, R.T, out=self._world3)  # [R f; R tau] for each row
+        return self.out

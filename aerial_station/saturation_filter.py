@@ -80,6 +80,43 @@ def nominal_jerk(xi_1, xi_e, dxi_e, T_c1: float, T_c2: float, out=None) -> np.nd
     return out
 
 
+def seed_direction(p0, p1, iw, x0: float, x1: float, r: float, iters: int = 4) -> tuple[float, float]:
+    """Unit normal of the first guard cut of a rotor whose nominal prediction u0 = (x0, x1) lies outside its
+    disk ||u|| <= r: the direction of the point on the disk that this rotor alone reaches with the least
+    W_s-weighted change of jerk. With the rows p0, p1 of dt A_i and S = (dt A_i) W_s^-1 (dt A_i)^T that
+    point is u(mu) = (I + mu S)^-1 u0 with ||u(mu)|| = r, mu >= 0 (Newton on 1/||u||, nearly linear in mu;
+    the direction needs no more than a few iterations). ``iw`` = 1 / W_s. Falls back to u0 / ||u0||
+    (the plain cutting-plane normal) if r <= 0 or the result is not finite."""
+    n0 = math.hypot(x0, x1)
+    if not r > 0.0:
+        return x0 / n0, x1 / n0
+    s00 = sum([a * a * w for a, w in zip(p0, iw, strict=True)])
+    s01 = sum([a * b * w for a, b, w in zip(p0, p1, iw, strict=True)])
+    s11 = sum([b * b * w for b, w in zip(p1, iw, strict=True)])
+    mu, ux, uy, nu = 0.0, x0, x1, n0
+    for it in range(iters + 1):
+        if it:
+            p, q, c = 1.0 + mu * s00, 1.0 + mu * s11, mu * s01
+            det = p * q - c * c  # >= 1 (S is positive semidefinite, mu >= 0)
+            ux, uy = (q * x0 - c * x1) / det, (p * x1 - c * x0) / det
+            nu = math.hypot(ux, uy)
+        psi = 1.0 / nu - 1.0 / r
+        if it == iters or abs(psi) * r < 1e-4:
+            break
+        if it:
+            vx, vy = s00 * ux + s01 * uy, s01 * ux + s11 * uy  # du/dmu = -(I + mu S)^-1 S u
+            dx, dy = -(q * vx - c * vy) / det, -(p * vy - c * vx) / det
+        else:
+            dx, dy = -(s00 * ux + s01 * uy), -(s01 * ux + s11 * uy)
+        dpsi = -(ux * dx + uy * dy) / (nu * nu * nu)
+        if not dpsi > 0.0:
+            break
+        mu = max(mu - psi / dpsi, 0.0)
+    if not (nu > 0.0 and math.isfinite(nu)):
+        return x0 / n0, x1 / n0
+    return ux / nu, uy / nu
+
+
 class SaturationFilter:
     def __init__(self, params: SaturationFilterParams | None = None, n_rotors: int = 6):
         self.params = p = params or SaturationFilterParams()
@@ -106,6 +143,7 @@ class SaturationFilter:
         self._ds_all = np.zeros(m_max)
         self._fs = np.zeros(6)
         self._neg_Ws = -self.Ws
+        self._iWs = (1.0 / self.Ws).tolist()
         self._rn = np.zeros(n_rotors)
         self._sc = 1.0
         self._T2x = np.zeros((n_rotors, 1, 2))
@@ -119,12 +157,17 @@ class SaturationFilter:
 
             # one DAQP workspace per row count, allocated once: update + solve costs a fraction of a
             # daqp.solve call (which allocates and parses settings every time)
+            # workspace (non-zero rows at setup: DAQP's setup sets aside zero rows, and update does not
+            # revisit that, so a QP with a zero row goes through daqp.solve instead, see _qp)
+            self._daqp_solve = daqp.solve
+            self._degenerate = False
+            dummy = np.tile(np.eye(6), (m_max // 6 + 1, 1))
             self._models = []
             for m in range(m_max + 1):
                 mdl = None
                 if m >= n_rotors:
                     mdl = daqp.Model()
-                    mdl.setup(self.H, self._fs, self._Cs_all[:m], np.ones(m), self._blower[:m], self._sense[:m])
+                    mdl.setup(self.H, self._fs, dummy[:m], np.ones(m), self._blower[:m], self._sense[:m])
                 self._models.append(mdl)
         else:
             import qpsolvers
@@ -168,9 +211,13 @@ class SaturationFilter:
         The fast path keeps the scaled rows in ``_Cs_all``/``_ds_all`` (filled by :meth:`_solve_fast`)."""
         sv = self.params.solver
         if sv == "fast":
-            mdl = self._models[m]  # cold start (sense = 0): the same solve as daqp.solve, no allocation
-            mdl.update(f=self._fs, A=self._Cs_all[:m], bupper=self._ds_all[:m], sense=self._sense[:m])
-            y, _, flag, _ = mdl.solve()
+            Cs, ds, sense = self._Cs_all[:m], self._ds_all[:m], self._sense[:m]
+            if self._degenerate:  # a row the jerk cannot change (||c|| < 1e-12)
+                y, _, flag, _ = self._daqp_solve(self.H, self._fs, Cs, ds, self._blower[:m], sense)
+            else:  # cold start (sense = 0): the same solve as daqp.solve, without its allocations
+                mdl = self._models[m]
+                mdl.update(f=self._fs, A=Cs, bupper=ds, sense=sense)
+                y, _, flag, _ = mdl.solve()
             return (y * self._sc, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
         C, d = self.C_all[:m], self.d_all[:m]
         sc = max(1.0, float(np.abs(self.f / self.Ws).max()))
@@ -196,14 +243,21 @@ class SaturationFilter:
         np.multiply(Tn, Tn, out=self._TT2)
         return np.sqrt(self._TT2.sum(axis=1)) - self.radii()
 
-    def _add_cuts(self, A, T, excess, m: int) -> int:
-        """Append the tangent cut n^T (T_i + dt A_i j) <= r_i - guard_tol for every rotor outside its disk."""
+    def _add_cuts(self, A, T, excess, m: int, seed: bool = False) -> int:
+        """Append the tangent cut n^T (T_i + dt A_i j) <= r_i - guard_tol for every rotor outside its disk,
+        n along the predicted thrust, or (``seed``: the first cuts) along :func:`seed_direction`."""
         idx = np.flatnonzero(excess > 0.0)
         k = idx.size
         if k == 0 or m + k > self.C_all.shape[0]:
             return m
         Tn = self._Tn[idx]
-        nvec = Tn / np.sqrt(np.sum(Tn * Tn, axis=1))[:, None]
+        if seed:
+            Al = (A.reshape(2 * self.n, 6) * self.params.dt).tolist()
+            iw, r = self._iWs, self.radii()
+            nvec = np.array([seed_direction(Al[2 * i], Al[2 * i + 1], iw, u[0], u[1], r[i])
+                             for i, u in zip(idx.tolist(), Tn.tolist(), strict=True)])
+        else:
+            nvec = Tn / np.sqrt(np.sum(Tn * Tn, axis=1))[:, None]
         np.einsum("ki,kij->kj", nvec, A[idx], out=self.C_all[m : m + k])
         self.C_all[m : m + k] *= self.params.dt
         self.d_all[m : m + k] = np.maximum(self.r[idx] - self.params.guard_tol, 0.0) - np.sum(nvec * T[idx], 1)
@@ -248,7 +302,7 @@ class SaturationFilter:
         x = jerk_nom
         r.guard_violation = 0.0
         if p.guard_cuts:  # first cuts at the rotors the nominal jerk would push out of their disk
-            m = self._add_cuts(A, T, self._excess(A, T, x), m)
+            m = self._add_cuts(A, T, self._excess(A, T, x), m, seed=True)
         for rnd in range(p.guard_cuts + 1):
             if rnd > 0 or m > self.n or (self.C @ x > self.d).any():
                 try:
@@ -318,6 +372,7 @@ class SaturationFilter:
         rn = self._rn
         np.einsum("ij,ij->i", self.C, self.C, out=rn)
         np.sqrt(rn, out=rn)
+        self._degenerate = bool(rn.min() < 1e-12)
         np.maximum(rn, 1e-12, out=rn)
         np.multiply(self.C, (sc / rn)[:, None], out=self._Cs_all[:n])
         np.divide(self.d, rn, out=self._ds_all[:n])
@@ -330,6 +385,11 @@ class SaturationFilter:
             self._Al = self._Adt.tolist()
             self._cut_rows.clear()
             self._cut_rhs.clear()
+        if out:  # first cuts along seed_direction (as the generic path)
+            Al, iw = self._Al, self._iWs
+            for j, (i, nc, ns, _) in enumerate(out):
+                uc, us = seed_direction(Al[2 * i], Al[2 * i + 1], iw, nc, ns, rad[i])
+                out[j] = (i, uc, us, 1.0)
         m = self._add_cuts_fast(Tl, rad, out, n)
         x = jerk_nom
         for rnd in range(cuts + 1):
@@ -381,6 +441,7 @@ class SaturationFilter:
             rn = hypot(*row)
             if rn < 1e-12:
                 rn = 1e-12
+                self._degenerate = True
             s = sc / rn
             Cs[m] = [v * s for v in row]
             ds[m] = rhs / rn

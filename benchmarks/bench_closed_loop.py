@@ -32,6 +32,7 @@ def run(duration_s: float) -> dict:
     master_ns = np.zeros(n)
     aerial_ns = np.zeros(n // 5 + 1)
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     pc = time.perf_counter_ns
     for k in range(n):
         ls.net.deliver(k * 1_000_000)
@@ -52,9 +53,11 @@ def run(duration_s: float) -> dict:
         aerial_ns[k // 5] += pc() - t0  # vehicle physics counted on the aerial side
         ls.k += 1
     wall = time.perf_counter() - t_start
+    cpu = time.process_time() - cpu_start  # excludes time the (shared) machine gave to others
     us = lambda a: {"p50": float(np.percentile(a, 50) / 1e3), "p99": float(np.percentile(a, 99) / 1e3)}
     return {
         "sim_s": duration_s, "wall_s": wall, "real_time_factor": duration_s / wall, "target_rtf": TARGET_RTF,
+        "cpu_s": cpu, "real_time_factor_cpu": duration_s / cpu,
         "master_tick_us": us(master_ns), "aerial_period_plus_physics_us": us(aerial_ns),
         "master_share": float(master_ns.sum() / (master_ns.sum() + aerial_ns.sum())),
     }
@@ -68,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     r = run(4.0 if args.quick else 16.0)
     print(f"closed loop (lockstep, push_and_slide, {r['sim_s']:.0f} s simulated)")
     print(f"  real-time factor       {r['real_time_factor']:6.2f} x   (target >= {TARGET_RTF:.0f} x)")
+    print(f"  real-time factor (cpu) {r['real_time_factor_cpu']:6.2f} x   (sim s per process CPU s)")
     print(f"  master tick (1 kHz)    p50 {r['master_tick_us']['p50']:7.1f} us  p99 {r['master_tick_us']['p99']:7.1f} us"
           "  (core + arm sim)")
     a = r["aerial_period_plus_physics_us"]

@@ -59,21 +59,28 @@ def run(*, n: int) -> dict:
 
     pc = time.perf_counter_ns
 
-    def lockstep(n_steps: int, core_us: np.ndarray | None = None, sim_us: np.ndarray | None = None):
+    tt = time.thread_time_ns  # CPU time of this thread: what the step costs, minus preemption
+
+    def lockstep(n_steps: int, core_us: np.ndarray | None = None, sim_us: np.ndarray | None = None,
+                 core_cpu_us: np.ndarray | None = None):
         for i in range(n_steps):  # interleaved, as in the lockstep runner; core.step timed alone
+            t0 = tt()
             a = pc()
             out = core.step(state["js"], fb, 0.01, engage=True)
             b = pc()
+            t1 = tt()
             sim.write_torque(out.tau)
             sim.step()
             state["js"] = sim.read_state()
             c = pc()
             if core_us is not None:
                 core_us[i], sim_us[i] = (b - a) / 1e3, (c - b) / 1e3
+                if core_cpu_us is not None:
+                    core_cpu_us[i] = (t1 - t0) / 1e3
 
     lockstep(500)  # warm up, home, engage
-    core_us, sim_us = np.empty(n), np.empty(n)
-    lockstep(n, core_us, sim_us)
+    core_us, sim_us, core_cpu = np.empty(n), np.empty(n), np.empty(n)
+    lockstep(n, core_us, sim_us, core_cpu)
     core_nogc = np.empty(n)
     gc.collect()
     gc.disable()  # what a station gets with gc.disable()/gc.freeze() after start-up
@@ -95,6 +102,7 @@ def run(*, n: int) -> dict:
     res = {
         "master_core_step": _stats(core_us),
         "master_core_step_gc_off": _stats(core_nogc),
+        "master_core_step_cpu": _stats(core_cpu),  # thread CPU time (a shared, loaded machine preempts)
         "arm_sim_step": _stats(sim_us),
     }
     res["stages"] = {k: _stats(_timed(f, max(n // 2, 200))) for k, f in stages.items()}
@@ -112,6 +120,7 @@ def _table(res: dict) -> str:
     rows = [
         ("master core step", res["master_core_step"]),
         ("master core step (gc off)", res["master_core_step_gc_off"]),
+        ("master core step (thread cpu)", res["master_core_step_cpu"]),
         ("arm sim step (+ read/write)", res["arm_sim_step"]),
     ]
     rows += [(f"  {k}", v) for k, v in res["stages"].items()]

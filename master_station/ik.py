@@ -61,6 +61,7 @@ class DlsIK:
         self._b = np.zeros(6)
         self._X = np.eye(3)
         self._band_ok = bool(np.all(self.lo_band <= self.hi_band))  # the clip form of the barrier holds
+        self._lo_band, self._hi_band = self.lo_band.tolist(), self.hi_band.tolist()
 
     def pose_error(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
         """e at the model's current kinematics (update_kinematics must have run)."""
@@ -86,14 +87,17 @@ class DlsIK:
         z, t = self._z, self._t
         np.subtract(self.q_comfort, q, out=z)
         z *= pr.posture_gain
-        if self._band_ok:  # max(lo_band - q, 0) - max(q - hi_band, 0) == clip(q, lo_band, hi_band) - q
-            np.maximum(q, self.lo_band, out=t)
-            np.minimum(t, self.hi_band, out=t)
-            t -= q
-        else:
-            t[:] = np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0)
-        t *= pr.limit_gain
-        z += t
+        # joint-limit barrier max(lo_band - q, 0) - max(q - hi_band, 0): exactly zero unless a joint is
+        # inside a margin band (the usual case, checked on floats), then == clip(q, lo_band, hi_band) - q
+        if any(x < lo or x > hi for x, lo, hi in zip(q.tolist(), self._lo_band, self._hi_band, strict=True)):
+            if self._band_ok:
+                np.maximum(q, self.lo_band, out=t)
+                np.minimum(t, self.hi_band, out=t)
+                t -= q
+            else:
+                t[:] = np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0)
+            t *= pr.limit_gain
+            z += t
         b = self._b
         np.dot(J, z, out=b)
         np.subtract(e if pr.gain == 1.0 else pr.gain * e, b, out=b)

@@ -32,13 +32,19 @@ class SurfaceSet:
         self.box_h = np.array([o.half_extents for o in obstacles], float).reshape(-1, 3)
         self.n_planes = len(planes)
         self.surface_force = np.zeros((len(self.names), 3))  # force ON the vehicle per surface [N], W
+        self._planes = [(*nv, o) for nv, o in zip(self.n.tolist(), self.offset.tolist(), strict=True)]
+        self._boxes = [(*c, *h) for c, h in zip(self.box_c.tolist(), self.box_h.tolist(), strict=True)]
 
     def near(self, p: np.ndarray, radius: float) -> bool:
-        """Broad phase: could anything within ``radius`` of p touch a surface?"""
-        if self.n_planes and bool((self.n @ p - self.offset < radius).any()):
-            return True
-        if len(self.box_c):
-            return bool((np.abs(p - self.box_c) < self.box_h + radius).all(axis=1).any())
+        """Broad phase: could anything within ``radius`` of p touch a surface? (scalar arithmetic:
+        a handful of planes and boxes per world, checked every physics step)"""
+        px, py, pz = p.tolist()
+        for nx, ny, nz, off in self._planes:
+            if nx * px + ny * py + nz * pz - off < radius:
+                return True
+        for cx, cy, cz, hx, hy, hz in self._boxes:
+            if abs(px - cx) < hx + radius and abs(py - cy) < hy + radius and abs(pz - cz) < hz + radius:
+                return True
         return False
 
     def forces(self, P: np.ndarray, V: np.ndarray, radii: np.ndarray, F: np.ndarray) -> bool:

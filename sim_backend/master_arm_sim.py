@@ -24,6 +24,8 @@ from teleop.protocols import JointState
 
 from .operator import OperatorHand
 
+_any, _all = np.logical_or.reduce, np.logical_and.reduce  # ndarray.any/all add a Python wrapper
+
 
 @dataclass(frozen=True)
 class MasterArmSimParams:
@@ -97,7 +99,7 @@ class MasterArmSim:
 
     def write_torque(self, tau: np.ndarray) -> None:
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != self.tau_cmd.shape or not np.isfinite(tau).all():
+        if tau.shape != self.tau_cmd.shape or not _all(np.isfinite(tau)):
             self.tau_cmd[:] = 0.0  # malformed command: zero torque (never raises)
             return
         self.tau_cmd[:] = tau
@@ -118,7 +120,7 @@ class MasterArmSim:
         tau_app, tau_cmd, q, dq, tmp = self.tau_app, self.tau_cmd, self.q, self.dq, self._tmp
         np.maximum(tau_cmd, self._neg_tau_max, out=tau_app)  # = np.clip(tau_cmd, -tau_max, tau_max)
         np.minimum(tau_app, self.tau_max, out=tau_app)
-        if (tau_app != tau_cmd).any():
+        if _any(tau_app != tau_cmd):
             self.clip_count += 1
         arm.update_kinematics(q)
         J = arm.J

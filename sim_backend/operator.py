@@ -146,7 +146,8 @@ class OperatorHand:
         kt = pr.stiffness_t
         fx, fy, fz = kt * (tx - px), kt * (ty - py), kt * (tz - pz)
         if kind == "push":
-            n = math.sqrt(fx * fx + fy * fy + fz * fz)
+            f = np.array((fx, fy, fz))
+            n = math.sqrt(f.dot(f))  # = np.linalg.norm(f) (the same BLAS dot)
             if n > seg.force_max:
                 c = seg.force_max / n
                 fx, fy, fz = fx * c, fy * c, fz * c
@@ -162,7 +163,7 @@ def _log_so3(R: np.ndarray) -> tuple[float, float, float]:
     """teleop.lie.log_so3 (same formula and branches) in scalar arithmetic."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
     cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
-    theta = math.acos(cos_t)
+    theta = float(np.arccos(cos_t))  # numpy's acos, as log_so3 (math.acos differs in the last bit)
     if theta < 1e-9 or math.pi - theta < 1e-6:
         return tuple(log_so3(R).tolist())
     c = theta / (2.0 * math.sin(theta))

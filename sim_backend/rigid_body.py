@@ -36,6 +36,8 @@ class RigidBody:
         self.a = np.zeros(6)
         self._tau = np.zeros(6)
         self._R = np.eye(3)
+        self._R_flat = self._R.reshape(9)  # a view: one flat write refreshes R
+        self._vdt = np.zeros(6)
         self._R_valid = True
 
     # --- state ---------------------------------------------------------------------------
@@ -59,11 +61,11 @@ class RigidBody:
         return self._R
 
     def _update_R(self) -> None:
-        x, y, z, w = self.q[3:]
-        self._R[:] = (
-            (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
-            (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
-            (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
+        x, y, z, w = self.q[3:].tolist()
+        self._R_flat[:] = (
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
         )
         self._R_valid = True
 
@@ -90,10 +92,16 @@ class RigidBody:
     # --- dynamics ------------------------------------------------------------------------
     def step(self, dt: float, wrench_body: np.ndarray) -> None:
         """Advance by dt under the body wrench [f; tau] (B1 axes, about the B1 origin) plus gravity."""
-        self._tau[:] = wrench_body
-        self.a[:] = pin.aba(self.model, self.data, self.q, self.v, self._tau)
-        self.v += self.a * dt
-        self.q[:] = pin.integrate(self.model, self.q, self.v * dt)
+        if type(wrench_body) is not np.ndarray or wrench_body.dtype != np.float64:
+            self._tau[:] = wrench_body
+            wrench_body = self._tau
+        a = pin.aba(self.model, self.data, self.q, self.v, wrench_body)  # a fresh array
+        self.a[:] = a
+        a *= dt
+        self.v += a
+        vdt = self._vdt
+        np.multiply(self.v, dt, out=vdt)
+        self.q[:] = pin.integrate(self.model, self.q, vdt)
         self._update_R()
 
     def energy(self) -> float:

@@ -16,6 +16,8 @@ import numpy as np
 
 from aerial_station.vehicle import VehicleParams
 
+_any = np.logical_or.reduce
+
 
 @dataclass
 class ClipStats:
@@ -46,6 +48,8 @@ class ActuatorBank:
         self.tilt_sp = np.zeros(n)
         self._buf = np.zeros(n)
         self._mask = np.zeros(n, dtype=bool)
+        self._dt = math.nan  # dt the step constants below were computed for
+        self._a_T = self._a_s = self._lim = self._neg_lim = 0.0
         self.stats = ClipStats(last_clipped_mask=(False,) * n)
 
     def reset(self, thrust: np.ndarray, tilt: np.ndarray) -> None:
@@ -65,23 +69,35 @@ class ActuatorBank:
         except (TypeError, ValueError):  # wrong shape / not numbers: reject the whole command
             thrust = np.full(self.n, np.nan)
             tilt = np.full(self.n, np.nan)
-        fin_T = np.isfinite(thrust)
-        fin_a = np.isfinite(tilt)
-        s.last_nonfinite = not (fin_T.all() and fin_a.all())
-        if s.last_nonfinite:
-            s.nonfinite += 1
-        np.copyto(self._buf, thrust, where=fin_T)
-        np.copyto(self._buf, self.thrust_sp, where=~fin_T)
-        np.logical_or(self._buf < self.T_min, self._buf > self.T_max, out=self._mask)
-        s.last_thrust_clipped = bool(self._mask.any())
+        buf, mask = self._buf, self._mask
+        # the usual case, all finite, checked on floats; otherwise element-wise masks
+        if all(map(math.isfinite, thrust.tolist())) and all(map(math.isfinite, tilt.tolist())):
+            s.last_nonfinite = False
+            fin_T = fin_a = None
+            buf[:] = thrust
+        else:
+            fin_T = np.isfinite(thrust)
+            fin_a = np.isfinite(tilt)
+            s.last_nonfinite = not (fin_T.all() and fin_a.all())
+            if s.last_nonfinite:
+                s.nonfinite += 1
+            np.copyto(buf, thrust, where=fin_T)
+            np.copyto(buf, self.thrust_sp, where=~fin_T)
+        np.less(buf, self.T_min, out=mask)
+        mask |= buf > self.T_max
+        s.last_thrust_clipped = bool(_any(mask))
         if s.last_thrust_clipped:
             s.thrust_clipped += 1
-        s.last_clipped_mask = tuple(bool(m) for m in self._mask)
-        np.clip(self._buf, self.T_min, self.T_max, out=self.thrust_sp)
+        s.last_clipped_mask = tuple(mask.tolist())
+        np.maximum(buf, self.T_min, out=self.thrust_sp)  # = np.clip(buf, T_min, T_max)
+        np.minimum(self.thrust_sp, self.T_max, out=self.thrust_sp)
         # continuous servos: an angle is kept as given (finite), wrapped into (-pi, pi]
-        np.copyto(self._buf, tilt, where=fin_a)
-        np.copyto(self._buf, self.tilt_sp, where=~fin_a)
-        self.tilt_sp[:] = self._nearest_branch(self._buf)
+        if fin_a is None:
+            buf[:] = tilt
+        else:
+            np.copyto(buf, tilt, where=fin_a)
+            np.copyto(buf, self.tilt_sp, where=~fin_a)
+        self.tilt_sp[:] = self._nearest_branch(buf)
 
     def _nearest_branch(self, angle: np.ndarray) -> np.ndarray:
         """The angle equivalent to ``angle`` (mod 2 pi) closest to the servo angle (continuous servo)."""
@@ -90,11 +106,18 @@ class ActuatorBank:
 
     def step(self, dt: float) -> None:
         """Advance the rotor lags and the servo responses by dt (exact first-order discretisation)."""
-        a_T = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
-        self.thrust += a_T * (self.thrust_sp - self.thrust)  # stays within the clipped setpoints' hull
-        a_s = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
-        self._buf[:] = a_s * (self.tilt_sp - self.tilt)
-        lim = self.rate_max * dt
-        np.minimum(self._buf, lim, out=self._buf)
-        np.maximum(self._buf, -lim, out=self._buf)
-        self.tilt += self._buf
+        if dt != self._dt:  # the discretisation constants depend on dt only: computed once per dt
+            self._dt = dt
+            self._a_T = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
+            self._a_s = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
+            self._lim = self.rate_max * dt
+            self._neg_lim = -self._lim
+        buf = self._buf
+        np.subtract(self.thrust_sp, self.thrust, out=buf)
+        buf *= self._a_T
+        self.thrust += buf  # stays within the clipped setpoints' hull
+        np.subtract(self.tilt_sp, self.tilt, out=buf)
+        buf *= self._a_s
+        np.minimum(buf, self._lim, out=buf)
+        np.maximum(buf, self._neg_lim, out=buf)
+        self.tilt += buf

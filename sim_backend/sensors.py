@@ -6,6 +6,8 @@ from the sim's numpy Generator (same seed and same call sequence -> same measure
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sim_backend.vehicle_config import SensorConfig
@@ -45,18 +47,28 @@ class SensorModel:
 
     def measure(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t, p_world, v_world, R_world_body, omega_body) of the delayed sample, with noise (copies)."""
-        c = self.config
+        c, rng = self.config, self.rng
         i = self._delayed_index()
-        p = self._p[i].copy()
-        v = self._v[i].copy()
-        R = self._R[i].copy()
-        w = self._w[i].copy()
-        if c.position_std > 0:
-            p += self.rng.normal(0.0, c.position_std, 3)
-        if c.velocity_std > 0:
-            v += self.rng.normal(0.0, c.velocity_std, 3)
-        if c.attitude_std > 0:
-            R = R @ exp_so3(self.rng.normal(0.0, c.attitude_std, 3))
-        if c.gyro_std > 0:
-            w += self.rng.normal(0.0, c.gyro_std, 3)
+        # sample + noise allocates the copy (same values, same draws in the same order as copy-then-add)
+        p = self._p[i] + rng.normal(0.0, c.position_std, 3) if c.position_std > 0 else self._p[i].copy()
+        v = self._v[i] + rng.normal(0.0, c.velocity_std, 3) if c.velocity_std > 0 else self._v[i].copy()
+        R = self._R[i] @ _exp_so3(rng.normal(0.0, c.attitude_std, 3)) if c.attitude_std > 0 else self._R[i].copy()
+        w = self._w[i] + rng.normal(0.0, c.gyro_std, 3) if c.gyro_std > 0 else self._w[i].copy()
         return float(self._t[i]), p, v, R, w
+
+
+_I3 = np.eye(3)
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """teleop.lie.exp_so3 with the same operations in the same order (bit-identical), minus the
+    wrapper calls (np.linalg.norm, np.eye, a nested-list np.array)."""
+    theta = math.sqrt(w.dot(w))  # = np.linalg.norm(w)
+    if theta < 1e-9:
+        return exp_so3(w)
+    wx, wy, wz = w.tolist()
+    K = np.array((0.0, -wz, wy, wz, 0.0, -wx, -wy, wx, 0.0)).reshape(3, 3)  # hat(w)
+    E = (math.sin(theta) / theta) * K
+    E += _I3
+    E += ((1.0 - math.cos(theta)) / theta**2) * K @ K
+    return E

@@ -77,6 +77,7 @@ class VehicleSim:
         self.w_ext = np.zeros(6)
         self._w = np.zeros(6)
         self._thrust_real = np.zeros(self.params.n_rotors)
+        self._v_w = np.zeros(3)  # v in W (scratch)
         self._holding = False
         self._hold_p = np.zeros(3)
         self._hold_R = np.eye(3)
@@ -108,23 +109,29 @@ class VehicleSim:
 
     def step(self) -> None:
         """One physics step of ``dt``."""
-        b, a = self.body, self.actuators
-        t = self.t
+        b, a, dt = self.body, self.actuators, self.dt
+        t = self.k * dt
         if self._holding:
             self._hold_update()
-        a.step(self.dt)
+        a.step(dt)
         np.multiply(a.thrust, self.config.mismatch.thrust_factor(t), out=self._thrust_real)
-        self.w_act[:] = self.alloc.rotors_to_wrench(self._thrust_real, a.tilt)
-        self._w[:] = self.w_act
-        if self.world is not None:
+        w_act, w = self.w_act, self._w
+        w_act[:] = self.alloc.rotors_to_wrench(self._thrust_real, a.tilt)
+        world = self.world
+        if world is not None:
             R = b.R_world_body
-            self.w_ext[:] = self.world.update(t, self.dt, b.p_world, R, R @ b.v[:3], b.omega_body)
-            self._w += self.w_ext
-            if self.world.payload_version != self._payload_version:
+            v = b.v
+            np.matmul(R, v[:3], out=self._v_w)  # = R @ v (same kernel as before)
+            self.w_ext[:] = world.update(t, dt, b.q[:3], R, self._v_w, v[3:])
+            np.add(w_act, self.w_ext, out=w)
+            if world.payload_version != self._payload_version:
                 self._apply_payload()
-        b.step(self.dt, self._w)
+        else:
+            w[:] = w_act
+        b.step(dt, w)
         self.k += 1
-        self.sensors.push(self.t, b.p_world, b.v_world(), b.R_world_body, b.omega_body)
+        np.matmul(b.R_world_body, b.v[:3], out=self._v_w)  # = b.v_world()
+        self.sensors.push(self.k * dt, b.q[:3], self._v_w, b.R_world_body, b.v[3:])
 
     def advance_to(self, t: float) -> int:
         """Step until the sim time reaches t (to the nearest step); returns the number of steps."""

@@ -23,22 +23,34 @@ FINDINGS = """## Findings: what is not reproduced, and why
   vehicle then sags ~4 cm below the re-anchored pose for ~1.5 s, beyond e_p^M, and the proposed
   feedback renders ~0.6 N downwards (`filter_engage_transient_*`). The claim is therefore stated over
   the steady hover window (engage + 4 s). Suggested fix (aerial core): re-anchor the desired pose on
-  engage without zeroing the integrals, as the HOLD path already does.
+  engage without zeroing the integrals, as the HOLD path already does. Checked by a monkeypatch
+  (not committed): keeping `ctrl.nu` on re-anchor brings the short run's engage transient from
+  0.63 N / 4.1 cm to 0 N / 1.8 cm.
 * **Saturation ablation (V.F).** With the default anti-windup bound `controller.nu_p_max = 20 N` the
   push saturates at ~23 N of wall force: without the filter the commanded thrust exceeds T_max
   (10.6 N) but the vehicle does not destabilize (y/z error 1 cm). With `nu_p_max = 30 N` (full run)
   the unfiltered run destabilizes as in the paper, but the filtered run then fails too: the robust
   integral sits in w0 (the part of the wrench the filter cannot shape), keeps winding up against the
   wall, and the filter can only relieve the loaded rotors by driving the desired pose down and back
-  (saturation feedback up to ~18 N, the vehicle drops ~0.6 m). Suggested fix (controller): freeze or
-  bleed the integral while the saturation filter is active / the thrust margin is small.
+  (saturation feedback up to ~27 N, position excursion 0.86 m, attitude error 26 deg, commanded thrust
+  still 10.4 N). Freezing the integral while the saturation filter is active (monkeypatch, not
+  committed) does *not* fix it (y/z error 0.17 m, ||e_R|| 43 deg): the filter's acceleration-level
+  relief (desired pose driven down and back) fights the interaction filter and the position loop; this
+  needs the aerial core's owners. The loaded rotors are T2 and T5 (the arms at +-90 deg, across the push)
+  rather than the paper's #3/#4 (different numbering/arm layout).
 * **Thrust limit at 97 % load (pick_and_place).** The saturation filter's discrete guard keeps the
   commanded ||T_i|| within ~1-2.5 % of T_max but not strictly below it at the edge of the thrust
-  budget (hooking the box at 61.5 deg: 10.25 N for ~50 ms; the applied thrust is clipped). The paper
-  keeps a safety margin below the hard bound for the same reason (Sec. V.F); the saturation filter has
-  no margin parameter yet (suggested: `saturation.T_margin`).
+  budget: 10.25 N for ~50 ms when the box is hooked at 61.5 deg, ~10.02 N while decelerating the
+  descent; 60 ms above T_max in total, the applied thrust is clipped. The paper keeps a safety margin
+  below the hard bound for the same reason (Sec. V.F); the saturation filter has no margin parameter
+  yet (suggested: `saturation.T_margin`).
 * **Pick geometry.** The stock world needs only ~44 deg; `pick_and_place_steep` moves the back obstacle
-  so >= 57.5 deg is required, and the thrust budget (3 % mismatch) caps the pick at ~64 deg.
+  so >= 57.5 deg is required, and the thrust budget (3 % mismatch) caps the pick at ~64 deg. While
+  pitching back with the box the vehicle sags ~10 cm, a rear guard grazes the back obstacle's top
+  (8 N) and the attitude error peaks at 12.6 deg (> the relaxed 10 deg soft bound).
+* **DOB baseline magnitude.** With `dob.gain = 0.2` the baseline's drifting wrench (<= 0.28 N) keeps the
+  free handle within 5 mm, inside the master's 1 cm deadband: the wrench drifts as in Fig. 5a, but unlike
+  the paper the drift does not turn into commands that move the AM.
 * **Plug.** `sim_backend.objects.Plug` unseats on |hook force| > break_force in any direction, so with
   the stiff 2000 N/m hook a 3 mm approach overshoot after the capture pushes the plug out; the plug
   scenario uses a 400 N/m strap hook (own world file). Suggested fix (sim): count only the pull out of
@@ -48,9 +60,9 @@ FINDINGS = """## Findings: what is not reproduced, and why
   deadband (0.05 rad x 1 N m/rad), so the handle does not visibly rotate.
 * **Sustained loads fade from the feedback.** Under a steady interaction force (cart drag ~2.5 N) the
   proposed feedback renders while the tracking error exceeds its bound, then vanishes once the robust
-  integral has absorbed the load (the error is back inside e_p^M): in cart_pull only ~40 % of the
-  hooked, pulling samples carry feedback (`pull_rendered_fraction`); where it renders it points at the
-  cart.
+  integral has absorbed the load (the error is back inside e_p^M): in cart_pull only part of the
+  hooked, pulling samples carry feedback (`pull_rendered_fraction`: 16 % full, 36 % short); where it
+  renders it points at the cart.
 * **K1, K2 x5.** The paper raises the gains "in Section V.C", which is the feedback-validation
   experiment (external_pull); the tasks (V.D) use the V.A gains here.
 """
@@ -58,6 +70,11 @@ FINDINGS = """## Findings: what is not reproduced, and why
 
 def _load(path: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
+
+
+def _md(text: str) -> str:
+    """Escape table-breaking pipes (||T_i||, |e_p|) for a markdown cell."""
+    return str(text).replace("|", "\\|")
 
 
 def _cell(rec: dict[str, Any] | None, cid: str) -> str:
@@ -87,7 +104,7 @@ def write_report(runs: Path, output: Path, figures: Path) -> Path:
         ids = list(dict.fromkeys([*(short or {}).get("claims", {}), *(full or {}).get("claims", {})]))
         for cid in ids:
             c = (full or short)["claims"].get(cid) or short["claims"][cid]
-            lines.append(f"| {name} | {c['text']} | {c['op']} {fmt(c['threshold'])} {c['unit']} | "
+            lines.append(f"| {name} | {_md(c['text'])} | {_md(c['op'])} {fmt(c['threshold'])} {_md(c['unit'])} | "
                          f"{_cell(short, cid)} | {_cell(full, cid)} |")
         rec = full or short
         sec = [f"## {name} — {spec.title} (paper {spec.paper})", "", spec.notes, "",

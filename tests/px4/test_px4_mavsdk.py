@@ -46,6 +46,8 @@ def test_mavsdk_sees_telemetry_arms_and_starts_offboard(emulator):
         assert poll(lambda: math.isfinite(tel.attitude_quaternion().w))
         q = tel.attitude_quaternion()
         assert abs(q.w - 1.0) < 1e-3  # level on the ground
+        assert poll(lambda: math.isfinite(tel.position().latitude_deg)
+                    and math.isfinite(tel.position_velocity_ned().position.down_m))  # streams arrive separately
         pos = tel.position()
         assert abs(pos.latitude_deg - 47.397742) < 1e-5 and abs(pos.relative_altitude_m) < 0.05
         assert abs(tel.position_velocity_ned().position.down_m) < 0.05
