@@ -80,19 +80,17 @@ def nominal_jerk(xi_1, xi_e, dxi_e, T_c1: float, T_c2: float, out=None) -> np.nd
     return out
 
 
-def seed_direction(p0, p1, iw, x0: float, x1: float, r: float, iters: int = 4) -> tuple[float, float]:
+def seed_direction(S, x0: float, x1: float, r: float, iters: int = 3) -> tuple[float, float]:
     """Unit normal of the first guard cut of a rotor whose nominal prediction u0 = (x0, x1) lies outside its
     disk ||u|| <= r: the direction of the point on the disk that this rotor alone reaches with the least
-    W_s-weighted change of jerk. With the rows p0, p1 of dt A_i and S = (dt A_i) W_s^-1 (dt A_i)^T that
-    point is u(mu) = (I + mu S)^-1 u0 with ||u(mu)|| = r, mu >= 0 (Newton on 1/||u||, nearly linear in mu;
-    the direction needs no more than a few iterations). ``iw`` = 1 / W_s. Falls back to u0 / ||u0||
-    (the plain cutting-plane normal) if r <= 0 or the result is not finite."""
+    W_s-weighted change of jerk. With ``S`` = (s00, s01, s10, s11) = (dt A_i) W_s^-1 (dt A_i)^T that point
+    is u(mu) = (I + mu S)^-1 u0 with ||u(mu)|| = r, mu >= 0 (Newton on 1/||u||, nearly linear in mu; the
+    direction needs no more than a few iterations). Falls back to u0 / ||u0|| (the plain cutting-plane
+    normal) if r <= 0 or the result is not finite."""
     n0 = math.hypot(x0, x1)
     if not r > 0.0:
         return x0 / n0, x1 / n0
-    s00 = sum([a * a * w for a, w in zip(p0, iw, strict=True)])
-    s01 = sum([a * b * w for a, b, w in zip(p0, p1, iw, strict=True)])
-    s11 = sum([b * b * w for b, w in zip(p1, iw, strict=True)])
+    s00, s01, _, s11 = S
     mu, ux, uy, nu = 0.0, x0, x1, n0
     for it in range(iters + 1):
         if it:
@@ -143,7 +141,9 @@ class SaturationFilter:
         self._ds_all = np.zeros(m_max)
         self._fs = np.zeros(6)
         self._neg_Ws = -self.Ws
-        self._iWs = (1.0 / self.Ws).tolist()
+        self._iWs_arr = 1.0 / self.Ws
+        self._AdtW = np.zeros((n_rotors, 2, 6))
+        self._S = np.zeros((n_rotors, 2, 2))
         self._rn = np.zeros(n_rotors)
         self._sc = 1.0
         self._T2x = np.zeros((n_rotors, 1, 2))
@@ -243,6 +243,13 @@ class SaturationFilter:
         np.multiply(Tn, Tn, out=self._TT2)
         return np.sqrt(self._TT2.sum(axis=1)) - self.radii()
 
+    def _seed_metric(self) -> list:
+        """Per rotor (s00, s01, s10, s11) of (dt A_i) W_s^-1 (dt A_i)^T, from ``_Adt`` (= dt A)."""
+        Adt = self._Adt.reshape(self.n, 2, 6)
+        np.multiply(Adt, self._iWs_arr, out=self._AdtW)
+        np.matmul(self._AdtW, Adt.transpose(0, 2, 1), out=self._S)
+        return self._S.reshape(self.n, 4).tolist()
+
     def _add_cuts(self, A, T, excess, m: int, seed: bool = False) -> int:
         """Append the tangent cut n^T (T_i + dt A_i j) <= r_i - guard_tol for every rotor outside its disk,
         n along the predicted thrust, or (``seed``: the first cuts) along :func:`seed_direction`."""
@@ -252,9 +259,9 @@ class SaturationFilter:
             return m
         Tn = self._Tn[idx]
         if seed:
-            Al = (A.reshape(2 * self.n, 6) * self.params.dt).tolist()
-            iw, r = self._iWs, self.radii()
-            nvec = np.array([seed_direction(Al[2 * i], Al[2 * i + 1], iw, u[0], u[1], r[i])
+            np.multiply(A.reshape(2 * self.n, 6), self.params.dt, out=self._Adt)
+            S, r = self._seed_metric(), self.radii()
+            nvec = np.array([seed_direction(S[i], u[0], u[1], r[i])
                              for i, u in zip(idx.tolist(), Tn.tolist(), strict=True)])
         else:
             nvec = Tn / np.sqrt(np.sum(Tn * Tn, axis=1))[:, None]
@@ -386,9 +393,9 @@ class SaturationFilter:
             self._cut_rows.clear()
             self._cut_rhs.clear()
         if out:  # first cuts along seed_direction (as the generic path)
-            Al, iw = self._Al, self._iWs
+            S = self._seed_metric()
             for j, (i, nc, ns, _) in enumerate(out):
-                uc, us = seed_direction(Al[2 * i], Al[2 * i + 1], iw, nc, ns, rad[i])
+                uc, us = seed_direction(S[i], nc, ns, rad[i])
                 out[j] = (i, uc, us, 1.0)
         m = self._add_cuts_fast(Tl, rad, out, n)
         x = jerk_nom

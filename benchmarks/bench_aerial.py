@@ -1,10 +1,16 @@
-"""Benchmark: one full AerialCore.step (p50/p99) on the qpsolvers+clarabel path and the fast path.
+"""Benchmark: one full AerialCore.step (p50/p99) on the fast path and the qpsolvers (clarabel, daqp) paths.
 
-Both cores see the same closed-loop trajectory (an ideal rigid body flown by the fast core through a
+All cores see the same closed-loop trajectory (an ideal rigid body flown by the fast core through a
 velocity-command profile with a sustained push, so both filters are exercised); their thrust, tilt and
-feedback outputs are checked to agree within 1e-6 on every step. Prints a table and writes JSON.
+feedback outputs are compared on every step (fast vs qpsolvers+daqp must agree within 1e-6). Prints a
+table and writes JSON.
 
-    python benchmarks/bench_aerial.py [--quick] [--steps N] [--json out.json]
+``--baseline REV`` also times the ``aerial_station`` package as committed at git revision REV (exported
+read-only with ``git show`` into a temporary directory and imported under another name), interleaved
+with the working tree on the same steps, so that old and new are measured side by side in one run on a
+noisy host. Its outputs are reported, not checked (the working tree may change the algorithm).
+
+    python benchmarks/bench_aerial.py [--quick] [--steps N] [--baseline HEAD] [--json out.json]
 """
 
 from __future__ import annotations
@@ -13,8 +19,11 @@ import argparse
 import dataclasses
 import json
 import os
+import subprocess
 import sys
+import tempfile
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -53,9 +62,32 @@ def command(k: int) -> np.ndarray:
                      0.3 * np.sin(0.2 * t)])
 
 
-def run(steps: int, compare: bool) -> dict:
+def load_baseline(rev: str):
+    """``aerial_station.core`` as committed at ``rev``, imported as package ``aerial_station_<rev>``."""
+    repo = Path(__file__).resolve().parents[1]
+    alias = "aerial_station_baseline"
+    tmp = Path(tempfile.mkdtemp(prefix="bench_aerial_baseline_"))
+    names = subprocess.run(["git", "-C", str(repo), "ls-tree", "--name-only", rev, "aerial_station/"],
+                           check=True, capture_output=True, text=True).stdout.split()
+    pkg = types.ModuleType(alias)
+    pkg.__path__ = [str(tmp)]
+    sys.modules[alias] = pkg
+    for name in names:
+        if name.endswith(".py"):
+            src = subprocess.run(["git", "-C", str(repo), "show", f"{rev}:{name}"], check=True,
+                                 capture_output=True, text=True).stdout
+            (tmp / Path(name).name).write_text(src.replace("aerial_station.", alias + "."))
+    import importlib
+
+    return importlib.import_module(alias + ".core"), importlib.import_module(alias + ".params")
+
+
+def run(steps: int, compare: bool, baseline: str | None = None) -> dict:
     v = VehicleParams()
     cores = {"fast": AerialCore(v)}
+    if baseline:
+        core_mod, _ = load_baseline(baseline)
+        cores[f"baseline {baseline}"] = core_mod.AerialCore(v)
     if compare:
         for name in REFERENCES:
             cores[name] = AerialCore(v, dataclasses.replace(AerialCoreParams(), solver=name))
@@ -63,13 +95,18 @@ def run(steps: int, compare: bool) -> dict:
     times = {k: np.zeros(steps) for k in cores}  # wall clock (includes preemption on a shared host)
     cpu = {k: np.zeros(steps) for k in cores}  # thread CPU time (the code's own cost)
     plant = _Plant(v)
-    worst = dict.fromkeys(REFERENCES, 0.0)
+    others = [k for k in cores if k != "fast"]
+    worst = dict.fromkeys(others, 0.0)
     counts = {"interaction_active": 0, "saturation_active": 0, "saturation_failed_clarabel": 0}
     for k in range(steps):
         plant.f_ext[0] = 8.0 if (k // 1000) % 2 == 1 else 0.0  # sustained pushes (5 s on, 5 s off)
         xi_c = command(k)
         outs = {}
-        for name, core in cores.items():
+        order = list(cores)
+        if baseline and k % 2:  # alternate fast / baseline: neither always runs right after the plant
+            order[0], order[1] = order[1], order[0]
+        for name in order:
+            core = cores[name]
             c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             o = core.step(plant.p, plant.v, plant.R, plant.Om, xi_c, True)
             times[name][k] = (time.perf_counter_ns() - t0) * 1e-3
@@ -81,14 +118,14 @@ def run(steps: int, compare: bool) -> dict:
         sat_active[k] = d.saturation_active
         counts["interaction_active"] += d.interaction_active
         counts["saturation_active"] += d.saturation_active
-        if compare:
-            for name in REFERENCES:
+        if others:
+            for name in others:
                 a, b = outs["fast"], outs[name]
                 worst[name] = max(worst[name], *(float(np.abs(x - y).max()) for x, y in zip(a, b, strict=True)))
         w = cores["fast"].alloc.rotors_to_wrench(outs["fast"][0], outs["fast"][1])
         for _ in range(5):
             plant.step(w, 0.001)
-    res = {"steps": steps, "max_abs_difference": worst if compare else None, **counts}
+    res = {"steps": steps, "max_abs_difference": worst if others else None, **counts}
     for name, t in times.items():
         t, c, sa = t[10:], cpu[name][10:], sat_active[10:]  # drop warm-up
         res[name] = {"p50_us": float(np.percentile(t, 50)), "p99_us": float(np.percentile(t, 99)),
@@ -104,29 +141,33 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="2,000 steps instead of 10,000")
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--no-compare", action="store_true", help="time the fast path only")
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="also time aerial_station as committed at this git revision (e.g. HEAD), interleaved")
     ap.add_argument("--json", type=Path, default=Path("benchmarks/bench_aerial.json"))
     args = ap.parse_args(argv)
     steps = args.steps or (2000 if args.quick else 10000)
-    res = run(steps, compare=not args.no_compare)
+    res = run(steps, compare=not args.no_compare, baseline=args.baseline)
+    names = ["fast", *(k for k in res if k.startswith("baseline")), *REFERENCES]
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"AerialCore.step over {steps} steps (interaction active {res['interaction_active']}, "
           f"saturation active {res['saturation_active']})")
-    print(f"{'path':<10} {'p50 [us]':>10} {'p99 [us]':>10} {'max [us]':>10} {'cpu p50':>10} {'cpu p99':>10}")
-    for name in ("fast", *REFERENCES):
+    w = max(len(n) for n in names if n in res)
+    print(f"{'path':<{w}} {'p50 [us]':>10} {'p99 [us]':>10} {'max [us]':>10} {'cpu p50':>10} {'cpu p99':>10}")
+    for name in names:
         if name in res:
             r = res[name]
-            print(f"{name:<10} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} {r['max_us']:>10.1f} "
+            print(f"{name:<{w}} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} {r['max_us']:>10.1f} "
                   f"{r['cpu_p50_us']:>10.1f} {r['cpu_p99_us']:>10.1f}")
-    for name in ("fast", *REFERENCES):
+    for name in names:
         if name in res and res[name]["cpu_p50_us_saturation_active"] is not None:
             r = res[name]
-            print(f"{name:<10} cpu p99 with stage 2 inactive {r['cpu_p99_us_saturation_inactive']:.1f} us, "
+            print(f"{name:<{w}} cpu p99 with stage 2 inactive {r['cpu_p99_us_saturation_inactive']:.1f} us, "
                   f"cpu p50 of stage-2-active steps {r['cpu_p50_us_saturation_active']:.1f} us")
     ok = True
     if res["max_abs_difference"] is not None:
         for name, diff in res["max_abs_difference"].items():
             good = diff <= 1e-6
-            ok = ok and (good or name == "clarabel")  # clarabel: IPM accuracy, reported not enforced
+            ok = ok and (good or name != "daqp")  # clarabel (IPM accuracy), baseline: reported, not enforced
             print(f"max |fast - {name}| over thrust/tilt/feedback: {diff:.2e} ({'OK' if good else 'DIFF'} at 1e-6)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=2))
