@@ -99,8 +99,9 @@ class InteractionFilter:
         self._fl = tuple(self.frac_lo.tolist())
         self._iWR = tuple(self.inv_We_R.tolist())
         self._iwd = 1.0 / float(self.Wd[6])
-        self.xi = np.zeros(6)
-        self.slack = np.zeros(7)
+        self._z = np.zeros(13)  # [xi_1*; delta*]: one write per solve
+        self.xi = self._z[:6]
+        self.slack = self._z[6:]
         self.result = InteractionResult(self.xi, self.slack)
         if p.solver != "fast":
             import qpsolvers
@@ -190,8 +191,7 @@ class InteractionFilter:
             active = True
         else:
             xi[3], xi[4], xi[5] = o1, o2, o3
-        self.xi[:] = xi
-        self.slack[:] = sl
+        self._z[:] = xi + sl
         r = self.result
         r.active, r.feasible, r.status = active, True, "ok"
         return r

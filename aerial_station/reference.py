@@ -23,9 +23,9 @@ def exp_so3_into(w1: float, w2: float, w3: float, out: np.ndarray) -> np.ndarray
     else:
         t = math.sqrt(t2)
         a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    out[0, :] = (1.0 - b * (w2 * w2 + w3 * w3), -a * w3 + b * w1 * w2, a * w2 + b * w1 * w3)
-    out[1, :] = (a * w3 + b * w1 * w2, 1.0 - b * (w1 * w1 + w3 * w3), -a * w1 + b * w2 * w3)
-    out[2, :] = (-a * w2 + b * w1 * w3, a * w1 + b * w2 * w3, 1.0 - b * (w1 * w1 + w2 * w2))
+    out[:] = ((1.0 - b * (w2 * w2 + w3 * w3), -a * w3 + b * w1 * w2, a * w2 + b * w1 * w3),
+              (a * w3 + b * w1 * w2, 1.0 - b * (w1 * w1 + w3 * w3), -a * w1 + b * w2 * w3),
+              (-a * w2 + b * w1 * w3, a * w1 + b * w2 * w3, 1.0 - b * (w1 * w1 + w2 * w2)))
     return out
 
 
@@ -36,6 +36,7 @@ class DesiredState:
         self.xi_d = np.zeros(6)  # [v_d; Om_d]
         self.dxi_d = np.zeros(6)  # [dv_d; dOm_d]
         self._dR = np.eye(3)
+        self._R_tmp = np.eye(3)
         self._n = 0
 
     @property
@@ -69,7 +70,8 @@ class DesiredState:
         w1, w2, w3 = self.xi_d[3:].tolist()
         if w1 != 0.0 or w2 != 0.0 or w3 != 0.0:
             exp_so3_into(dt * w1, dt * w2, dt * w3, self._dR)
-            np.matmul(self.R_d.copy(), self._dR, out=self.R_d)
+            np.matmul(self.R_d, self._dR, out=self._R_tmp)
+            self.R_d[:] = self._R_tmp
         self._n += 1
         if self._n % 1000 == 0:  # keep R_d on SO(3) against round-off drift
             U, _, Vt = np.linalg.svd(self.R_d)

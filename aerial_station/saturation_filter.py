@@ -13,14 +13,21 @@ Discrete-time guard (our addition, ``guard_cuts = 0`` gives the paper's filter v
 T_c1 = T_c2 = Delta T one period of jerk moves T_i by dt A_i jerk, which can be large and orthogonal to
 T_i, so the linearised eq. (27) alone misses the second-order term. The guard enforces the discrete CBF
 ||T_i + dt A_i jerk||^2 <= ||T_i||^2 + alpha_T dt h_i (a disk of radius r_i <= T_max) by cutting planes:
-every rotor whose predicted thrust (first with jerk_nom, then with each solution) leaves its disk gets the
-tangent halfspace n^T (T_i + dt A_i jerk) <= r_i - guard_tol at the predicted direction n, and the QP is
-solved again (at most ``guard_cuts`` extra rounds). Aiming ``guard_tol`` inside, the outer approximation
-lands inside the exact disk after a few rounds; a residual (max rounds reached) is in ``guard_violation``.
+every rotor whose predicted thrust (first with jerk_nom, then with each solution) leaves its disk gets a
+tangent halfspace n^T (T_i + dt A_i jerk) <= r_i - guard_tol, and the QP is solved again (at most
+``guard_cuts`` extra rounds). The first cuts (at jerk_nom) take n from :func:`seed_direction`: the
+direction of the point of the disk that the rotor alone would reach with the least W_s-weighted change
+of jerk (a 2 x 2 problem), usually close to where the coupled optimum touches the disk; later cuts take
+n along the predicted thrust (Kelley). Any such cut is a valid outer approximation of the tightened disk;
+the seeded first cuts roughly halve the rounds (bench trajectory: 2.1 QPs per active step instead of 3.9).
+Aiming ``guard_tol`` inside, the outer approximation lands inside the exact disk after a few rounds; a
+residual (max rounds reached) is in ``guard_violation``.
 
 Solvers: ``"fast"`` (default) returns jerk_nom when it already satisfies every constraint (then it is
 the exact minimiser) and otherwise calls DAQP directly (jerk scaled to O(1), rows normalised so that
-absolute tolerances mean the same for paper rows and cuts); any qpsolvers name
+absolute tolerances mean the same for paper rows and cuts), through one preallocated DAQP workspace per
+row count (``daqp.Model``: update + cold solve), with the per-rotor arithmetic on Python floats; it adds
+the same rows and cuts in the same rounds as the generic path. Any qpsolvers name
 (``"clarabel"``...) solves the same QP through qpsolvers. If the QP is infeasible or the solver fails the
 result is flagged (``feasible = False``) and ``jerk`` is the caller's fallback (default: zero jerk,
 i.e. keep the current desired acceleration); it is always finite and nothing raises.
@@ -80,7 +87,7 @@ def nominal_jerk(xi_1, xi_e, dxi_e, T_c1: float, T_c2: float, out=None) -> np.nd
     return out
 
 
-def seed_direction(S, x0: float, x1: float, r: float, iters: int = 3) -> tuple[float, float]:
+def seed_direction(S, x0: float, x1: float, r: float, iters: int = 2) -> tuple[float, float]:
     """Unit normal of the first guard cut of a rotor whose nominal prediction u0 = (x0, x1) lies outside its
     disk ||u|| <= r: the direction of the point on the disk that this rotor alone reaches with the least
     W_s-weighted change of jerk. With ``S`` = (s00, s01, s10, s11) = (dt A_i) W_s^-1 (dt A_i)^T that point
@@ -156,9 +163,9 @@ class SaturationFilter:
             import daqp
 
             # one DAQP workspace per row count, allocated once: update + solve costs a fraction of a
-            # daqp.solve call (which allocates and parses settings every time)
-            # workspace (non-zero rows at setup: DAQP's setup sets aside zero rows, and update does not
-            # revisit that, so a QP with a zero row goes through daqp.solve instead, see _qp)
+            # daqp.solve call (which allocates and parses settings every time). Set up with non-zero rows:
+            # DAQP's setup sets zero rows aside and update does not revisit that, so a QP that has a zero
+            # row goes through daqp.solve instead (see _qp)
             self._daqp_solve = daqp.solve
             self._degenerate = False
             dummy = np.tile(np.eye(6), (m_max // 6 + 1, 1))

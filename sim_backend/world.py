@@ -20,6 +20,8 @@ from sim_backend.disturbance import Gusts, ManualPull
 from sim_backend.objects import Box, Cart, Plug
 from sim_backend.world_config import WorldConfig
 
+_sum = np.add.reduce
+
 
 @dataclass
 class WorldState:
@@ -68,6 +70,7 @@ class World:
         self._F = np.zeros((n, 3))
         self._Fb = np.zeros((n, 3))
         self._W = np.zeros((3, 3))
+        self._W_flat = self._W.reshape(9)  # a view, for the one-write hat()
         self._bx = (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)))
         self.cart = Cart(config.cart, config.hook) if config.cart else None
         self.plug = Plug(config.plug, config.hook) if config.plug else None
@@ -92,7 +95,7 @@ class World:
         if near or self._hook_near(p):
             np.matmul(self.r_body, R.T, out=P)
             P += p
-            _hat(omega, self._W)
+            _hat(omega, self._W_flat)
             np.matmul(self.r_body, self._W.T, out=self._Fb)  # rows omega x r_i (B1)
             np.matmul(self._Fb, R.T, out=V)
             V += v
@@ -114,9 +117,9 @@ class World:
         w = self.wrench_body
         if st.in_contact or self.hooked is not None:
             np.matmul(F, R, out=self._Fb)  # rows R^T f_i
-            w[:3] = self._Fb.sum(axis=0)
-            M = self._Fb.T @ self.r_body  # sum_i f_i r_i^T -> torque sum_i r_i x f_i
-            w[3:] = (M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
+            w[:3] = _sum(self._Fb, axis=0)  # = .sum(axis=0) without the method wrapper
+            M = (self._Fb.T @ self.r_body).tolist()  # sum_i f_i r_i^T -> torque sum_i r_i x f_i
+            w[3:] = (M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1])
         else:
             w[:] = 0.0
         if self.box is not None and self.box.attached:
@@ -242,9 +245,10 @@ class World:
         return _copy_state(st)
 
 
-def _hat(w: np.ndarray, out: np.ndarray) -> None:
-    out[0, 1], out[0, 2], out[1, 2] = -w[2], w[1], -w[0]
-    out[1, 0], out[2, 0], out[2, 1] = w[2], -w[1], w[0]
+def _hat(w: np.ndarray, out_flat: np.ndarray) -> None:
+    """hat(w) into a flat (9,) view of a 3x3 buffer (one write)."""
+    x, y, z = w.tolist()
+    out_flat[:] = (0.0, -z, y, z, 0.0, -x, -y, x, 0.0)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

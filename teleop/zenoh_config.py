@@ -27,6 +27,9 @@ class ZenohConfig:
     multicast_scouting: bool = field(default=False, metadata=doc("UDP multicast discovery (off: explicit)"))
     lease_s: float = field(default=1.0, metadata=doc("link lease: a silent peer is dropped after this [s]"))
     keep_alive: int = field(default=4, metadata=doc("keep-alive messages per lease"))
+    open_timeout_s: float = field(
+        default=1.0, metadata=doc("session open/accept handshake timeout [s]; zenoh's 10 s default makes a UDP "
+                                  "link come back ~8 s after a cut (a lost handshake waits for it)"))
     config_file: str = field(default="", metadata=doc("zenoh JSON5 file applied before these"))
     tls_root_ca: str = field(default="", metadata=doc("TLS: root CA certificate file (PEM)"))
     tls_listen_certificate: str = field(default="", metadata=doc("TLS: certificate presented when listening"))
@@ -42,6 +45,8 @@ class ZenohConfig:
             raise ValueError(f"lease_s must be > 0, got {self.lease_s}")
         if self.keep_alive < 1:
             raise ValueError("keep_alive must be >= 1")
+        if not self.open_timeout_s > 0:
+            raise ValueError(f"open_timeout_s must be > 0, got {self.open_timeout_s}")
 
     @classmethod
     def from_file(cls, path: str | Path, **overrides: Any) -> ZenohConfig:
@@ -61,6 +66,7 @@ class ZenohConfig:
             multicast_scouting=bool(get("scouting/multicast/enabled")),
             lease_s=lease,
             keep_alive=int(get("transport/link/tx/keep_alive") or 4),
+            open_timeout_s=(get("transport/unicast/open_timeout") or 1000) / 1000.0,
             config_file=str(path),
         )
         values.update(overrides)
@@ -75,6 +81,8 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
         ("scouting/multicast/enabled", cfg.multicast_scouting),
         ("transport/link/tx/lease", int(round(cfg.lease_s * 1000))),
         ("transport/link/tx/keep_alive", cfg.keep_alive),
+        ("transport/unicast/open_timeout", int(round(cfg.open_timeout_s * 1000))),
+        ("transport/unicast/accept_timeout", int(round(cfg.open_timeout_s * 1000))),
     ]
     if cfg.connect:
         settings.append(("connect/endpoints", list(cfg.connect)))

@@ -169,3 +169,28 @@ def test_shortcut_agrees_with_full_solve():
             assert not b.active
         n_short += safe
     assert 100 < n_short < 1000
+
+
+def test_seed_direction_is_the_single_rotor_projection():
+    """seed_direction: the direction of argmin (u - u0)^T S^-1 (u - u0) over the circle ||u|| = r (the point
+    one rotor alone reaches with the least W_s-weighted jerk change), checked against a dense angle search."""
+    from aerial_station.saturation_filter import seed_direction
+
+    rng = np.random.default_rng(3)
+    phi = np.linspace(-np.pi, np.pi, 200001)
+    circle = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    for _ in range(200):
+        P = rng.normal(size=(2, 6)) * 0.05  # dt A_i
+        iw = 1.0 / rng.uniform(0.5, 3.0, size=6)  # W_s^-1
+        S = (P * iw) @ P.T
+        r = rng.uniform(3.0, 10.0)
+        u0 = rng.normal(size=2)
+        u0 *= r * rng.uniform(1.01, 20.0) / np.linalg.norm(u0)  # outside the disk
+        d = circle * r - u0
+        best = circle[np.argmin(np.einsum("ki,ij,kj->k", d, np.linalg.inv(S), d))]
+        for iters, tol in ((30, 1e-4), (2, 2e-2)):
+            n = np.array(seed_direction(S.ravel().tolist(), u0[0], u0[1], r, iters=iters))
+            assert abs(np.linalg.norm(n) - 1.0) < 1e-12
+            assert np.linalg.norm(n - best) < tol
+    # no room (r = 0): the plain cutting-plane normal along u0
+    assert np.allclose(seed_direction([1.0, 0.0, 0.0, 1.0], 3.0, 4.0, 0.0), (0.6, 0.8))

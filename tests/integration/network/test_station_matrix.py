@@ -2,17 +2,17 @@
 feedback per cell: one-way delay 0/20/50/100 ms with +-25 % jitter x loss 0/1/5 %, plus 3 s cable cuts
 (runner and figures: `teleop.netem.matrix`; the table: docs/network.md).
 
-CI runs QUICK, a representative subset (~20 s a cell): the clean link, the middle (50 ms, 1 %), the
+CI runs QUICK, a representative subset (~15 s a cell, ~1 min): the clean link, the middle (50 ms, 1 %), the
 worst corner (100 ms, 5 %) and the cut at 20 ms; the extremes bound the others, since every measured
 figure grows monotonically with delay and loss. The other cells are marked slow and skipped unless
-OMNITELEOP_NETEM_FULL=1; `teleop netem-matrix` runs them all (about 5 minutes).
+OMNITELEOP_NETEM_FULL=1; `teleop netem-matrix` runs all 14 (about 4-5 minutes).
 
 Host stalls: the stations are ordinary (nice -10, not real-time) processes and the emulator forwards
 packets in a Python process; on a loaded 2-core machine one of them occasionally stalls for > 100 ms
 (measured: master send gaps of 70-105 ms, forwarder delays of 190-460 ms). The aerial station then
-HOLDs, correctly. Such a HOLD must be explained by a measured command gap > 100 ms, and if it came
-before the tool reached the wall the cell says nothing about contact, so `run_cell` runs it once more
-(column "run" in the table).
+HOLDs, correctly. Such a HOLD must be explained (the newest command was older than the 100 ms timeout
+when it began); if it came before the tool reached the wall the cell says nothing about contact, so
+`run_cell` runs it once more (column "run" in the table).
 
 Facts per cell, tolerances stated (scheduling on a shared 2-core machine only adds latency):
 - RTT p50 from our latency stamps (LatencyTracker on each station's recorded receive times and stamps)
