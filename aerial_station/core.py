@@ -113,6 +113,11 @@ class AerialCore:
         self._w_applied[2] = self.vehicle.mass * GRAVITY * R[2, 2]
         self._anchored = True
 
+    def anchor(self, p: np.ndarray, R: np.ndarray) -> None:
+        """Re-anchor the desired pose at the measured pose (zero desired twist/accel), keeping the
+        controller's integral terms and the DOB (a re-engage while we are flying the vehicle)."""
+        self.desired.reset(p, R)
+
     def twist_world_to_core(self, xi_world: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """[v (W); omega (W)] -> [v (W); R_d^T omega] (the paper's Omega_c in the desired frame)."""
         out = np.empty(6) if out is None else out
@@ -127,8 +132,10 @@ class AerialCore:
         if not math.isfinite(s + sum(xi_c.tolist())):  # NaN/inf anywhere (or overflow) -> reject
             return self._reject()
         d.input_ok = True
-        if not self._anchored or (engaged and not self._engaged_prev):
+        if not self._anchored:
             self.reset(p, R)
+        elif engaged and not self._engaged_prev:  # fresh engage: re-anchor the desired pose only; the
+            self.anchor(p, R)  # integrals carry the model mismatch, zeroing them makes the vehicle sag
         self._engaged_prev = d.engaged = bool(engaged)
         if engaged:
             self._xi_c[:] = xi_c

@@ -181,7 +181,7 @@ class AerialStation:
                 code = "link.lost" if "liveliness" in why else "cmd.stale"
                 # hold the pose the vehicle is at (not a desired pose the soft CBF let run into a
                 # wall); the controller's integral terms are kept, so no jump and no sag
-                self.core.desired.reset(st.p_world, st.R_world_body)
+                self.core.anchor(st.p_world, st.R_world_body)
                 self._goto(HOLD, code, why, now, "warning")
             elif not cmd.engaged:
                 self._leave_to_idle("teleop.disengaged", "operator disengaged", now)
@@ -222,7 +222,7 @@ class AerialStation:
         if r.reanchor == "core":
             self.core.reset(st.p_world, st.R_world_body)
         elif r.reanchor == "desired":  # the operator starts from the pose the vehicle is at; integrals kept
-            self.core.desired.reset(st.p_world, st.R_world_body)
+            self.core.anchor(st.p_world, st.R_world_body)
         if r.action in ("engaged", "hold"):
             self._armed = self._armed and r.action == "engaged"
             self._goto(ENGAGED if r.action == "engaged" else HOLD, r.code, r.text, now, r.severity)

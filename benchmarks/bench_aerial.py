@@ -63,7 +63,7 @@ def command(k: int) -> np.ndarray:
 
 
 def load_baseline(rev: str):
-    """``aerial_station.core`` as committed at ``rev``, imported as package ``aerial_station_<rev>``."""
+    """``aerial_station.core`` and ``.params`` as committed at ``rev``, imported as ``aerial_station_baseline``."""
     repo = Path(__file__).resolve().parents[1]
     alias = "aerial_station_baseline"
     tmp = Path(tempfile.mkdtemp(prefix="bench_aerial_baseline_"))
@@ -78,8 +78,12 @@ def load_baseline(rev: str):
                                  capture_output=True, text=True).stdout
             (tmp / Path(name).name).write_text(src.replace("aerial_station.", alias + "."))
     import importlib
+    import shutil
 
-    return importlib.import_module(alias + ".core"), importlib.import_module(alias + ".params")
+    try:
+        return importlib.import_module(alias + ".core"), importlib.import_module(alias + ".params")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # imported: the sources are no longer needed
 
 
 def run(steps: int, compare: bool, baseline: str | None = None) -> dict:

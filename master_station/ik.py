@@ -53,6 +53,7 @@ class DlsIK:
         self.hi_band = model.q_upper - m
         self.q = self.q_comfort.copy()  # current solution [rad]
         self.err = np.zeros(6)  # last pose error [m, rad]
+        self._err_p, self._err_r = self.err[:3], self.err[3:]  # views, made once
         self._A = np.zeros((6, 6))
         self._lam2 = params.damping**2 * np.eye(6)
         self._z = np.zeros(n)
@@ -67,9 +68,9 @@ class DlsIK:
         """e at the model's current kinematics (update_kinematics must have run)."""
         m, err = self.model, self.err
         R = m.R_ee
-        np.subtract(p_des, m.p_ee, out=err[:3])
+        np.subtract(p_des, m.p_ee, out=self._err_p)
         np.dot(R.T, R_des, out=self._X)
-        np.dot(R, pin.log3(self._X), out=err[3:])
+        np.dot(R, pin.log3(self._X), out=self._err_r)
         return err
 
     def iterate(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
