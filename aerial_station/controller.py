@@ -22,7 +22,7 @@ import numpy as np
 
 from aerial_station.vehicle import VehicleParams
 from teleop.config import doc
-from teleop.lie import GRAVITY
+from teleop.lie import GRAVITY, psi_entries
 
 Vec3 = tuple[float, float, float]
 
@@ -92,17 +92,7 @@ class Controller:
         m = self.m
         J1, J2, J3 = self.J_tuple
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
-        d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d.ravel().tolist()
-        # Psi = R^T R_d
-        P00 = r00 * d00 + r10 * d10 + r20 * d20
-        P01 = r00 * d01 + r10 * d11 + r20 * d21
-        P02 = r00 * d02 + r10 * d12 + r20 * d22
-        P10 = r01 * d00 + r11 * d10 + r21 * d20
-        P11 = r01 * d01 + r11 * d11 + r21 * d21
-        P12 = r01 * d02 + r11 * d12 + r21 * d22
-        P20 = r02 * d00 + r12 * d10 + r22 * d20
-        P21 = r02 * d01 + r12 * d11 + r22 * d21
-        P22 = r02 * d02 + r12 * d12 + r22 * d22
+        P00, P01, P02, P10, P11, P12, P20, P21, P22 = psi_entries(R, R_d)  # Psi = R^T R_d
         eR1, eR2, eR3 = 0.5 * (P12 - P21), 0.5 * (P20 - P02), 0.5 * (P01 - P10)  # 1/2 (Psi^T - Psi)^vee
         w1, w2, w3 = Om.tolist()
         o1, o2, o3 = Om_d.tolist()

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleop.config import doc
+from teleop.lie import psi_entries
 
 Vec6 = tuple[float, float, float, float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
@@ -158,17 +159,7 @@ class InteractionFilter:
                 active = True
             else:
                 xi[i] = c
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
-        d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d.ravel().tolist()
-        P00 = r00 * d00 + r10 * d10 + r20 * d20
-        P01 = r00 * d01 + r10 * d11 + r20 * d21
-        P02 = r00 * d02 + r10 * d12 + r20 * d22
-        P10 = r01 * d00 + r11 * d10 + r21 * d20
-        P11 = r01 * d01 + r11 * d11 + r21 * d21
-        P12 = r01 * d02 + r11 * d12 + r21 * d22
-        P20 = r02 * d00 + r12 * d10 + r22 * d20
-        P21 = r02 * d01 + r12 * d11 + r22 * d21
-        P22 = r02 * d02 + r12 * d12 + r22 * d22
+        P00, P01, P02, P10, P11, P12, P20, P21, P22 = psi_entries(R, R_d)  # Psi = R^T R_d (eq. 11)
         e1, e2, e3 = 0.5 * (P12 - P21), 0.5 * (P20 - P02), 0.5 * (P01 - P10)
         tr = 0.5 * (P00 + P11 + P22)
         # g = 2 e_R^T E(Psi), E = 1/2 (tr(Psi) I - Psi^T)  (eq. 18): g_j = 2 (tr/2 e_j - 1/2 sum_k e_k Psi_jk)

@@ -97,7 +97,8 @@ def _spawn(args: list[str], log: Path) -> subprocess.Popen:
                             start_new_session=True, preexec_fn=raise_priority)
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGTERM, wait up to ``timeout``, then SIGKILL; returns the exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -142,8 +143,8 @@ def run_demo(*, out: str | None = None, scenario: str = "push_and_slide", operat
         interrupted = True
         print("\nteleop demo: Ctrl-C, stopping both stations", flush=True)
     finally:
-        rc_m = _stop(master)
-        rc_a = _stop(aerial)
+        rc_m = stop_process(master)
+        rc_a = stop_process(aerial)
         if mon is not None:
             mon.close()
     summary = summarize(out_dir, rc_master=rc_m, rc_aerial=rc_a, events=mon.events if mon else [])

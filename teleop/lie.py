@@ -48,6 +48,15 @@ def attitude_error(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:
     return vee(0.5 * (Psi.T - Psi))
 
 
+def psi_entries(R: np.ndarray, R_d: np.ndarray) -> tuple[float, ...]:
+    """Psi = R^T R_d as 9 row-major floats (scalar math: cheaper than numpy for one 3x3 in a 200 Hz loop)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d.ravel().tolist()
+    return (r00 * d00 + r10 * d10 + r20 * d20, r00 * d01 + r10 * d11 + r20 * d21, r00 * d02 + r10 * d12 + r20 * d22,
+            r01 * d00 + r11 * d10 + r21 * d20, r01 * d01 + r11 * d11 + r21 * d21, r01 * d02 + r11 * d12 + r21 * d22,
+            r02 * d00 + r12 * d10 + r22 * d20, r02 * d01 + r12 * d11 + r22 * d21, r02 * d02 + r12 * d12 + r22 * d22)
+
+
 def rot_x(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import signal
 import subprocess
 import sys
 import time
@@ -130,14 +129,9 @@ def _wait_line(log: Path, text: str, procs: list[subprocess.Popen], timeout: flo
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    from teleop.demo import stop_process
+
+    return stop_process(proc, timeout)
 
 
 def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None, attempts: int = 2) -> dict[str, Any]:
