@@ -148,6 +148,8 @@ def run_cell(cell: Cell, out: Path, p: MatrixParams | None = None, attempts: int
 def _run_once(cell: Cell, out: Path, p: MatrixParams) -> dict[str, Any]:
     """Run one cell in fresh namespaces (removed on exit, also on errors) and analyse it."""
     from teleop.demo import raise_priority
+    from teleop.netem.loopback import LoopbackHosts, endpoints
+    from teleop.netem.netns import can_use_netns
     from teleop.netem.topology import two_hosts
 
     out.mkdir(parents=True, exist_ok=True)
@@ -156,12 +158,13 @@ def _run_once(cell: Cell, out: Path, p: MatrixParams) -> dict[str, Any]:
     (out / "zenoh.json5").write_text(zenoh_json5(p))
     vid = f"mx{cell.name.replace('.', 'p')}"
     t_cut = t_restore = None
-    with two_hosts(cell.impairment(p.seed)) as net:
-        ep = f"{p.proto}/{net.b.addr}:{p.port}"
+    hosts = two_hosts if can_use_netns()[0] else LoopbackHosts  # no root: the loopback UDP proxy
+    with hosts(cell.impairment(p.seed)) as net:
+        ep_listen, ep = endpoints(net, p.proto, p.port)
         py = [sys.executable, "-m"]
         with open(out / "aerial.log", "w") as la, open(out / "master.log", "w") as lm:
             aerial = net.b.popen([*py, "aerial_station.cli", "--backend", "sim", "--scenario", "push_and_slide",
-                                  "--vehicle-id", vid, "--zenoh", str(out / "zenoh.json5"), "--listen", ep,
+                                  "--vehicle-id", vid, "--zenoh", str(out / "zenoh.json5"), "--listen", ep_listen,
                                   "--record", str(out / "aerial.mcap"),
                                   "--duration", str(duration + 20)], stdout=la, stderr=subprocess.STDOUT,
                                  preexec_fn=raise_priority)

@@ -41,7 +41,7 @@ import pytest
 
 from teleop.netem.matrix import FULL, QUICK, markdown, run_cell
 
-pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("netns_ok")]
+pytestmark = [pytest.mark.integration]  # without root: the loopback UDP proxy (teleop.netem.loopback)
 FULL_RUN = os.environ.get("OMNITELEOP_NETEM_FULL") == "1"
 
 
@@ -72,3 +72,17 @@ def test_station_matrix_cell(cell, tmp_path):
         assert c["no_resume_until_reengage"], figures
         assert c["feedback_zero_during_cut"], figures
     assert r["ok"], c
+
+
+def test_station_matrix_cell_through_the_loopback_proxy(tmp_path, monkeypatch):
+    """The no-root fallback (UDP impairment proxy on 127.0.0.1), forced here so CI, which is root,
+    exercises it too. What it cannot model: see teleop.netem.loopback.REASON."""
+    import teleop.netem.netns
+
+    monkeypatch.setattr(teleop.netem.netns, "can_use_netns", lambda: (False, "forced for this test"))
+    cell = next(c for c in QUICK if c.name == "d50_l1")
+    r = run_cell(cell, tmp_path / cell.name)
+    assert r["link_stats"] == {"backend": "loopback-proxy"}
+    c = r["checks"]
+    assert c["rtt_matches"] and c["one_way_true_matches"] and c["thrust_within_T_max"], r
+    assert c["e_p_within_bounds"] and c["feedback_bounded"] and c["clean_exit"], r
