@@ -24,6 +24,8 @@ from teleop.config import doc
 from .arm_model import ArmModel
 from .linalg import spd_solve
 
+_max, _min = np.maximum.reduce, np.minimum.reduce
+
 
 @dataclass(frozen=True)
 class IKParams:
@@ -105,7 +107,7 @@ class DlsIK:
         dq = self._dq
         np.dot(spd_solve(A, b), J, out=dq)  # J^T x
         dq += z
-        peak = max(dq.max(), -dq.min())
+        peak = max(_max(dq), -_min(dq))  # = max |dq_i| (ufunc reduces: no ndarray-method wrapper)
         if peak > pr.max_step:
             dq *= pr.max_step / peak
         q += dq

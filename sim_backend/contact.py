@@ -14,6 +14,8 @@ import numpy as np
 
 from sim_backend.world_config import ContactConfig, ObstacleConfig, PlaneConfig
 
+_any = np.logical_or.reduce
+
 
 class SurfaceSet:
     """All static surfaces of a world; ``forces`` fills per-point world forces."""
@@ -54,7 +56,7 @@ class SurfaceSet:
         hit = False
         if self.n_planes:
             gap = P @ self.n.T - self.offset - radii[:, None]  # (N, S)
-            if (gap < 0.0).any():
+            if _any(gap < 0.0, axis=None):
                 for i, s in zip(*np.nonzero(gap < 0.0), strict=True):
                     f = self._point_force(-gap[i, s], self.n[s], V[i])
                     F[i] += f

@@ -20,7 +20,7 @@ from sim_backend.disturbance import Gusts, ManualPull
 from sim_backend.objects import Box, Cart, Plug
 from sim_backend.world_config import WorldConfig
 
-_sum = np.add.reduce
+_sum, _any = np.add.reduce, np.logical_or.reduce
 
 
 @dataclass
@@ -127,7 +127,7 @@ class World:
         st.pull_force_world[:] = 0.0
         for pull in self.pulls:
             f = pull.force_world(t)
-            if f.any():
+            if _any(f):
                 st.pull_force_world += f
                 fb = R.T @ f
                 w[:3] += fb

@@ -88,3 +88,20 @@ def test_run_time_switch_and_bad_mode():
     with pytest.raises(ValueError):
         cmd.set_mode("yaw_only")
     assert cmd.mode == "attitude"
+
+
+def test_map_equals_the_array_form_of_eq10_in_every_mode():
+    """CommandMap.map (scalar fast path) == deadband_map + R_WO / R_WO R_0 + mode gate."""
+    rng = np.random.default_rng(7)
+    R_WO, R0 = rotation_from_rpy_deg((10.0, -20.0, 35.0)), rotation_from_rpy_deg((-5.0, 15.0, 60.0))
+    for mode in MODES:
+        cmd = CommandMap(CommandParams(mode=mode), R_WO, R0)
+        K, L = np.asarray(cmd.params.k_m), np.asarray(cmd.params.deadband)
+        for _ in range(50):
+            e = rng.normal(0.0, 0.05, 6) * (rng.random(6) < 0.8)  # some exact zeros
+            xi_O = deadband_map(e, K, L, np.zeros(6))
+            v_on, wxy_on, wz_on = mode != "attitude", mode in ("attitude", "full"), mode != "position"
+            mask = np.array([v_on] * 3 + [wxy_on] * 2 + [wz_on], dtype=float)
+            expect = np.concatenate([R_WO @ xi_O[:3], R_WO @ R0 @ xi_O[3:]]) * mask
+            np.testing.assert_allclose(cmd.map(e), expect, atol=1e-15)
+            np.testing.assert_allclose(cmd.xi_O, xi_O, atol=0.0)

@@ -72,3 +72,20 @@ def test_joint_limit_avoidance_pushes_out_of_the_margin_band():
     assert ik.q[2] < model.q_upper[2] - pr.limit_margin + 0.02
     p_ik, _ = model.fk(ik.q)
     assert np.linalg.norm(p_ik - p) < 1e-3  # without giving up the task
+
+
+def test_barrier_fast_path_equals_the_two_sided_formula():
+    """The iteration's joint-limit barrier (skipped outside the bands, clip form inside) equals
+    k_lim (max(lo_band - q, 0) - max(q - hi_band, 0)) exactly."""
+    model = ArmModel()
+    pr = IKParams()
+    fast, ref = DlsIK(model, pr), DlsIK(model, pr)
+    ref._band_ok = False  # the original two-sided expression
+    rng = np.random.default_rng(5)
+    p0, R0 = model.fk(model.q_neutral)
+    for _ in range(30):
+        q = rng.uniform(model.q_lower, model.q_upper)
+        fast.reset(q)
+        ref.reset(q)
+        ref._lo_band = [np.inf] * model.nv  # force the array branch whatever q is
+        np.testing.assert_array_equal(fast.iterate(p0, R0), ref.iterate(p0, R0))

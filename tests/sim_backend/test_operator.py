@@ -68,3 +68,15 @@ def test_profile_loads_from_toml(tmp_path):
     assert [s.kind for s in pr.segments] == ["hold", "move", "release"]
     assert hand.segment(1.5)[0].kind == "move" and hand.segment(1.5)[1] == pytest.approx(0.5)
     assert hand.segment(10.0)[0].kind == "release"
+
+
+def test_segment_lookup_is_right_for_any_time_order():
+    """The cached segment index must not assume a monotonic clock (same result as a fresh lookup)."""
+    kinds = (("hold", 0.5), ("move", 0.0), ("push", 1.0), ("release", 1.0))  # incl. a zero-length one
+    segs = tuple(HandSegment(kind=k, duration=d) for k, d in kinds)
+    hand = OperatorHand(HandParams(segments=segs))
+    starts = np.cumsum([0.0] + [s.duration for s in segs])[:-1]
+    for t in (0.0, 2.7, 0.2, 0.5, 0.49, 1.5, -1.0, 0.5, 3.0, 1.0, 0.0):
+        i = max(int(np.searchsorted(starts, t, side="right")) - 1, 0)
+        seg, ts = hand.segment(t)
+        assert seg is segs[i] and ts == pytest.approx(t - starts[i])
