@@ -19,6 +19,8 @@ import numpy as np
 
 from teleop.config import doc
 
+from .linalg import clamp_wrench
+
 
 @dataclass(frozen=True)
 class FeedbackParams:
@@ -78,15 +80,8 @@ class FeedbackIntake:
             return self.w_O
         # scale, clamp the norms (direction kept, as linalg.clamp_norm) and rotate W -> O, on floats
         fx, fy, fz, tx, ty, tz = self.w_world.tolist()
-        fx, fy, fz, tx, ty, tz = fx * k, fy * k, fz * k, tx * k, ty * k, tz * k
-        n = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if n > pr.force_max:
-            c = pr.force_max / n
-            fx, fy, fz = fx * c, fy * c, fz * c
-        n = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if n > pr.torque_max:
-            c = pr.torque_max / n
-            tx, ty, tz = tx * c, ty * c, tz * c
+        fx, fy, fz, tx, ty, tz = clamp_wrench(fx * k, fy * k, fz * k, tx * k, ty * k, tz * k,
+                                              pr.force_max, pr.torque_max)
         if self._R_is_identity:
             self.w_O[:] = (fx, fy, fz, tx, ty, tz)
         else:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import lapack
 
@@ -19,3 +21,17 @@ def clamp_norm(x: np.ndarray, limit: float) -> None:
     n = float(np.sqrt(x @ x))
     if n > limit:
         x *= limit / n
+
+
+def clamp_wrench(fx: float, fy: float, fz: float, tx: float, ty: float, tz: float,
+                 force_max: float, torque_max: float) -> tuple[float, float, float, float, float, float]:
+    """Clamp the force and torque norms of a wrench (directions kept), on floats (cheaper than numpy)."""
+    n = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if n > force_max:
+        c = force_max / n
+        fx, fy, fz = fx * c, fy * c, fz * c
+    n = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if n > torque_max:
+        c = torque_max / n
+        tx, ty, tz = tx * c, ty * c, tz * c
+    return fx, fy, fz, tx, ty, tz

@@ -23,7 +23,6 @@ the result is then clamped to a maximum force/torque norm.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +30,7 @@ import numpy as np
 from teleop.config import doc
 
 from .arm_model import ArmModel
-from .linalg import spd_solve
+from .linalg import clamp_wrench, spd_solve
 
 
 @dataclass(frozen=True)
@@ -123,15 +122,6 @@ class MomentumObserver:
         A += self._lam2
         np.dot(J, r, out=self._Jr)
         fx, fy, fz, tx, ty, tz = spd_solve(A, self._Jr).tolist()  # (J^T)^# r, damped
-        # clamp the force and torque norms (direction kept), as linalg.clamp_norm, on floats
         pr = self.params
-        n = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if n > pr.force_max:
-            c = pr.force_max / n
-            fx, fy, fz = fx * c, fy * c, fz * c
-        n = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if n > pr.torque_max:
-            c = pr.torque_max / n
-            tx, ty, tz = tx * c, ty * c, tz * c
-        self.w_ext[:] = (fx, fy, fz, tx, ty, tz)
+        self.w_ext[:] = clamp_wrench(fx, fy, fz, tx, ty, tz, pr.force_max, pr.torque_max)
         return self.w_ext
