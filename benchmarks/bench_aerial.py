@@ -147,7 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-compare", action="store_true", help="time the fast path only")
     ap.add_argument("--baseline", metavar="REV", default=None,
                     help="also time aerial_station as committed at this git revision (e.g. HEAD), interleaved")
-    ap.add_argument("--json", type=Path, default=Path("benchmarks/bench_aerial.json"))
+    ap.add_argument("--json", "--out", dest="json", type=Path, default=Path("benchmarks/bench_aerial.json"))
     args = ap.parse_args(argv)
     steps = args.steps or (2000 if args.quick else 10000)
     res = run(steps, compare=not args.no_compare, baseline=args.baseline)
