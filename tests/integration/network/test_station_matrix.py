@@ -2,10 +2,9 @@
 feedback per cell: one-way delay 0/20/50/100 ms with +-25 % jitter x loss 0/1/5 %, plus 3 s cable cuts
 (runner and figures: `teleop.netem.matrix`; the table: docs/network.md).
 
-CI runs QUICK, a representative subset (~15 s a cell, ~1 min): the clean link, the middle (50 ms, 1 %), the
-worst corner (100 ms, 5 %) and the cut at 20 ms; the extremes bound the others, since every measured
-figure grows monotonically with delay and loss. The other cells are marked slow and skipped unless
-OMNITELEOP_NETEM_FULL=1; `teleop netem-matrix` runs all 14 (about 4-5 minutes).
+Every cell is a test and CI runs all 14 (about 4-5 minutes; `teleop netem-matrix` writes the same as a
+table). OMNITELEOP_NETEM_QUICK=1 restricts a developer run to QUICK, the corners (~1 min): the clean link,
+the middle (50 ms, 1 %), the worst corner (100 ms, 5 %) and the cut at 20 ms.
 
 Host stalls: the stations are ordinary (nice -10, not real-time) processes and the emulator forwards
 packets in a Python process; on a loaded 2-core machine one of them occasionally stalls for > 100 ms
@@ -42,13 +41,13 @@ import pytest
 from teleop.netem.matrix import FULL, QUICK, markdown, run_cell
 
 pytestmark = [pytest.mark.integration]  # without root: the loopback UDP proxy (teleop.netem.loopback)
-FULL_RUN = os.environ.get("OMNITELEOP_NETEM_FULL") == "1"
+QUICK_ONLY = os.environ.get("OMNITELEOP_NETEM_QUICK") == "1"  # developer opt-out: the 4 corner cells only
 
 
 def _param(cell):
     if cell in QUICK:
         return pytest.param(cell, id=cell.name)
-    skip = pytest.mark.skipif(not FULL_RUN, reason="full matrix: `teleop netem-matrix` or OMNITELEOP_NETEM_FULL=1")
+    skip = pytest.mark.skipif(QUICK_ONLY, reason="OMNITELEOP_NETEM_QUICK=1: corner cells only (CI runs all)")
     return pytest.param(cell, id=cell.name, marks=[pytest.mark.slow, skip])
 
 
