@@ -83,6 +83,7 @@ class AerialStation:
         self._healthy_since_ns: int | None = None
         self._k = 0
         self._xi = np.zeros(6)
+        self._xi_world = np.zeros(6)  # latest command twist [v; omega] in W
         self._act = ActuatorCommand(thrust=np.zeros(core.vehicle.n_rotors), tilt=np.zeros(core.vehicle.n_rotors))
         self._fb_zero = (0.0,) * 6
         self._prev_flags = ("ok", "ok")
@@ -126,6 +127,7 @@ class AerialStation:
         rx = self.inbox.take()
         if rx is not None:
             self._cmd, self._cmd_t_ns = rx.msg, rx.t_recv_ns
+            self._xi_world[:] = rx.msg.xi_world  # once per received command, not every period
             rtt = self.link.observe(rx.msg, rx.t_recv_ns)
             if rtt is not None:
                 self.last_rtt_s = rtt
@@ -192,7 +194,7 @@ class AerialStation:
         engaged = self.state == ENGAGED
         self._zero_feedback = False
         if engaged:
-            self.core.twist_world_to_core(np.asarray(cmd.xi_world, dtype=float), out=self._xi)
+            self.core.twist_world_to_core(self._xi_world, out=self._xi)
         else:
             self._xi[:] = 0.0
         if self.session.station_flies:  # takeoff: the station flies, not the operator; zero feedback

@@ -80,7 +80,7 @@ def test_after_hold_the_station_does_not_resume_until_reengaged():
     assert states.count("ENGAGED") == 1
 
 
-def test_stale_feedback_ramps_to_zero_on_the_master(engaged_run):
+def test_stale_feedback_ramps_to_zero_on_the_master():
     ls = build_lockstep("push_and_slide", "push_short")
     ls.run(5.0)
     fb_live = np.linalg.norm(ls.master.out.w_feedback[:3])
