@@ -72,6 +72,9 @@ class AerialCore:
         self.inter = InteractionFilter(dataclasses.replace(p.interaction, solver=p.solver))
         sat_params = dataclasses.replace(p.saturation, solver=p.solver, dt=p.dt)
         self.sat = SaturationFilter(sat_params, vehicle.n_rotors)
+        self._T_max_filter = vehicle.T_max - sat_params.T_margin  # threshold with safety margin (Sec. V.F)
+        if self._T_max_filter <= 0:
+            raise ValueError("saturation.T_margin must be smaller than the vehicle's T_max")
         self.fb = FeedbackFilter(p.feedback_gains)
         self.dob = WrenchObserver(vehicle, p.dob)
         self.desired = DesiredState()
@@ -169,7 +172,7 @@ class AerialCore:
         self.jerk_nom[:] = [((a - e) / c1 - de) / c2
                             for a, e, de in zip(xi_1.tolist(), xd.tolist(), dxd.tolist(), strict=True)]
         if prm.saturation_filter_enabled:
-            r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self.vehicle.T_max)
+            r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self._T_max_filter)
             jerk_2 = r2.jerk
             if not r2.feasible:  # fallback: desired accel -> 0 (zero jerk if that is not finite)
                 np.divide(dxd, -c2, out=self._fallback_jerk)

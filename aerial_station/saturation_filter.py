@@ -52,6 +52,9 @@ class SaturationFilterParams:
     alpha_T: float = field(default=20.0, metadata=doc("thrust CBF rate alpha_T [1/s]"))
     gamma_T: float = field(default=1.0, metadata=doc("thrust CBF barrier term gamma_T [N^4/s]"))
     h_floor: float = field(default=0.05, metadata=doc("floor on h_i = T_max^2 - ||T_i||^2 [N^2]"))
+    T_margin: float = field(
+        default=0.3, metadata=doc("safety margin: the filter enforces ||T_i|| <= T_max - T_margin [N] (Sec. V.F)")
+    )
     W_s: Vec6 = field(default=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0), metadata=doc("diag of W_s (jerk deviation)"))
     T_c1: float = field(default=0.005, metadata=doc("nominal-acceleration time constant T_c1 [s]"))
     T_c2: float = field(default=0.005, metadata=doc("nominal-jerk time constant T_c2 [s]"))
@@ -63,8 +66,8 @@ class SaturationFilterParams:
     def __post_init__(self) -> None:
         if self.h_floor <= 0 or self.T_c1 <= 0 or self.T_c2 <= 0 or min(self.W_s) <= 0:
             raise ValueError("h_floor, T_c1, T_c2 and W_s must be positive")
-        if self.alpha_T < 0 or self.gamma_T < 0:
-            raise ValueError("alpha_T and gamma_T must be >= 0")
+        if self.alpha_T < 0 or self.gamma_T < 0 or self.T_margin < 0:
+            raise ValueError("alpha_T, gamma_T and T_margin must be >= 0")
 
 
 @dataclass
