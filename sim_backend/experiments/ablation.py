@@ -2,12 +2,13 @@
 command along +x, with and without the saturation filter (the interaction filter is on in both).
 
 The controller's robust integral keeps raising the push (and the rotor thrusts) until its anti-windup
-bound ``controller.nu_p_max``. "Commanded" thrust is ||T_i|| of the allocation before the clip to
-T_max (``T_max - thrust_margin``). "Within its bounds" means the off-push-axis errors (y, z) within
-e_p^M and the attitude error within theta_R, from ``SETTLE_S`` after engaging (along x the vehicle is
-blocked by the wall, so e_x is beyond its bound by design: that is the interaction feedback).
-The full version also runs both cases with ``nu_p_max = 30 N`` (a larger integral authority), to
-show where each claim breaks.
+bound ``controller.nu_p_max``. Both runs use ``nu_p_max = 30 N``: the paper's premise is an integral
+authority beyond the thrust budget (with our default 20 N the push levels off at ~23 N of wall force,
+the commanded thrust only just exceeds T_max (10.6 N) and the unfiltered vehicle stays within ~5 mm).
+"Commanded" thrust is ||T_i|| of the allocation before the clip to T_max (``T_max - thrust_margin``).
+"Within its bounds" means the off-push-axis errors (y, z) within e_p^M and the attitude error within
+theta_R, from ``SETTLE_S`` after engaging (along x the vehicle is blocked by the wall, so e_x is beyond
+its bound by design: that is the interaction feedback).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from sim_backend.experiments.spec import Claim, ExperimentSpec, Variant
 E_P_MAX = 0.025  # [m]
 THETA_R = np.radians(5.0)  # [rad]
 AWAY_FRACTION_MIN = 0.9  # share of saturation-active samples whose saturation feedback has x < 0
-SETTLE_S = 2.5  # engage transient (integrals reset on engage -> z sag) left out of the error maxima [s]
+SETTLE_S = 2.5  # take-off/engage transient left out of the error maxima [s]
 NU30 = ("core.controller.nu_p_max=30.0",)
 NOFILTER = ("core.saturation_filter_enabled=false",)
 
@@ -56,58 +57,48 @@ def _stats(r: Run) -> dict:
 def metrics(runs: dict[str, Run]) -> tuple[dict, list[Claim]]:
     out = {name: _stats(r) for name, r in runs.items()}
     tmax = float(runs["filter"].a["T_max"][0])
-    claims: list[Claim] = []
-    for suffix, tag in (("", ""), ("_nu30", " (nu_p_max = 30 N)")):
-        nf, f = out.get("nofilter" + suffix), out.get("filter" + suffix)
-        if nf is None or f is None:
-            continue
-        claims += [
-            Claim("nofilter_reaches_T_max" + suffix, f"without the filter a rotor reaches T_max{tag}",
-                  nf["thrust_commanded_max_N"], ">=", tmax, "N"),
-            Claim("nofilter_lateral_deviation" + suffix, f"without the filter the y/z deviation grows beyond "
-                  f"e_p^M{tag}", nf["lateral_error_max_m"], ">", E_P_MAX, "m"),
-            Claim("filter_thrust_below_T_max" + suffix, f"with the filter every ||T_i|| stays <= T_max{tag}",
-                  f["thrust_commanded_max_N"], "<=", tmax, "N"),
-            Claim("filter_within_bounds" + suffix, f"with the filter the y/z errors stay within e_p^M{tag}",
-                  f["lateral_error_max_m"], "<=", E_P_MAX, "m"),
-            Claim("filter_attitude_within_bounds" + suffix, f"with the filter ||e_R|| stays within theta_R{tag}",
-                  np.radians(f["e_R_max_deg"]), "<=", THETA_R, "rad"),
-            Claim("saturation_feedback_away" + suffix, f"saturation feedback points away from the wall (x < 0){tag}",
-                  f["saturation_feedback_away_fraction"], ">=", AWAY_FRACTION_MIN, "fraction"),
-        ]
+    nf, f = out["nofilter"], out["filter"]
+    claims = [
+        Claim("nofilter_reaches_T_max", "without the filter a rotor reaches T_max",
+              nf["thrust_commanded_max_N"], ">=", tmax, "N"),
+        Claim("nofilter_lateral_deviation", "without the filter the y/z deviation grows beyond e_p^M",
+              nf["lateral_error_max_m"], ">", E_P_MAX, "m"),
+        Claim("filter_thrust_below_T_max", "with the filter every ||T_i|| stays <= T_max",
+              f["thrust_commanded_max_N"], "<=", tmax, "N"),
+        Claim("filter_within_bounds", "with the filter the y/z errors stay within e_p^M",
+              f["lateral_error_max_m"], "<=", E_P_MAX, "m"),
+        Claim("filter_attitude_within_bounds", "with the filter ||e_R|| stays within theta_R",
+              np.radians(f["e_R_max_deg"]), "<=", THETA_R, "rad"),
+        Claim("saturation_feedback_away", "saturation feedback points away from the wall (x < 0)",
+              f["saturation_feedback_away_fraction"], ">=", AWAY_FRACTION_MIN, "fraction"),
+    ]
     return out, claims
 
 
 def figures(runs: dict[str, Run], out: Path) -> list[Path]:
-    paths = []
-    for suffix, tag in (("", ""), ("_nu30", ", nu_p_max = 30 N")):
-        cols = [runs[n + suffix] for n in ("nofilter", "filter") if n + suffix in runs]
-        if len(cols) < 2:
-            continue
-        rows = [
-            Row("e_p [m]", [r.a["e_p"] for r in cols], hlines=((E_P_MAX, "±e_p^M"), (-E_P_MAX, ""))),
-            Row("rotor thrust [N]", [r.a["thrust"] for r in cols], [f"T{i}" for i in range(1, 7)],
-                hlines=((float(cols[0].a["T_max"][0]), "T_max"),)),
-            Row("interaction fb [N]", [r.a["w_int_world"][:, :3] for r in cols]),
-            Row("saturation fb [N]", [r.a["w_sat_world"][:, :3] for r in cols]),
-            Row("wall force [N]", [r.truth["world.surface.wall"] for r in cols]),
-        ]
-        paths.append(panels(out / f"ablation_saturation{suffix}.png", [r.t for r in cols], rows,
-                            col_titles=["(a) without saturation filter", "(b) with saturation filter"],
-                            title=f"Static push, constant 0.15 m/s along +x{tag}"))
-    return paths
+    cols = [runs["nofilter"], runs["filter"]]
+    rows = [
+        Row("e_p [m]", [r.a["e_p"] for r in cols], hlines=((E_P_MAX, "±e_p^M"), (-E_P_MAX, ""))),
+        Row("rotor thrust [N]", [r.a["thrust"] for r in cols], [f"T{i}" for i in range(1, 7)],
+            hlines=((float(cols[0].a["T_max"][0]), "T_max"),)),
+        Row("interaction fb [N]", [r.a["w_int_world"][:, :3] for r in cols]),
+        Row("saturation fb [N]", [r.a["w_sat_world"][:, :3] for r in cols]),
+        Row("wall force [N]", [r.truth["world.surface.wall"] for r in cols]),
+    ]
+    return [panels(out / "ablation_saturation.png", [r.t for r in cols], rows,
+                   col_titles=["(a) without saturation filter", "(b) with saturation filter"],
+                   title="Static push, constant 0.15 m/s along +x, nu_p_max = 30 N")]
 
 
 SPEC = ExperimentSpec(
     name="ablation_saturation", title="static push into a wall with and without the saturation filter",
     paper="V.F, Fig. 10", world="ablation_saturation", operator="ablation_saturation",
     operator_short="ablation_saturation_short", metrics=metrics, figures=figures,
-    master_overrides=("core.feedback.gain=0.0",),
+    aerial_overrides=NU30, master_overrides=("core.feedback.gain=0.0",),
     variants=(Variant("nofilter", "without saturation filter", aerial_overrides=NOFILTER),
-              Variant("filter", "with saturation filter"),
-              Variant("nofilter_nu30", "without, nu_p_max 30 N", aerial_overrides=NOFILTER + NU30, full_only=True),
-              Variant("filter_nu30", "with, nu_p_max 30 N", aerial_overrides=NU30, full_only=True)),
+              Variant("filter", "with saturation filter")),
     notes=("Constant command: stiff operator grip and master rendering off (core.feedback.gain = 0), so the "
-           "feedback cannot move the handle; the aerial-side feedback is logged and plotted. Default "
-           "controller (nu_p_max = 20 N) in CI; the full run adds nu_p_max = 30 N for both cases."),
+           "feedback cannot move the handle; the aerial-side feedback is logged and plotted. Both runs use "
+           "nu_p_max = 30 N (integral authority beyond the thrust budget, the situation the ablation is "
+           "about); the full run is 30 s, the CI run 21 s."),
 )

@@ -1,10 +1,11 @@
 """free_flight (paper V.B, Fig. 4-5): hover with model mismatch, battery sag and sensor noise, nobody
 on the handle; the proposed filter feedback vs the momentum-based DOB baseline, side by side.
 
-Measured over the *steady hover window*: from ``SETTLE_S`` after engaging to the end. Engaging
-re-anchors the desired pose and (in ``AerialCore.reset``) zeroes the controller's integral terms, so
-the vehicle, 7 % short of thrust (mass +4 %, thrust -3 %), sags until the integral has rebuilt; that
-transient is reported separately (``filter_engage_transient_*``), not hidden.
+Measured over the *steady hover window*: from ``SETTLE_S`` after engaging to the end (the DOB
+baseline's hover average is taken right after engaging). Engaging re-anchors the desired pose at the
+measured one and keeps the controller's integrals, so the vehicle (7 % short of thrust: mass +4 %,
+thrust -3 %) does not sag out of its bounds; the engage window itself is reported separately
+(``filter_engage_transient_*``) and the proposed feedback must be zero there too.
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ def metrics(runs: dict[str, Run]) -> tuple[dict, list[Claim]]:
     out["filter_engage_transient_force_max_N"] = amax(np.linalg.norm(f.a["w_filt_world"][tr, :3], axis=1))
     out["filter_engage_transient_e_p_max_m"] = amax(f.a["e_p"][tr])
     claims = [
+        Claim("filter_feedback_zero_engage", f"proposed feedback is exactly zero while engaging (first "
+              f"{SETTLE_S:.0f} s)", out["filter_engage_transient_force_max_N"], "<=", 0.0, "N"),
         Claim("filter_feedback_zero", "proposed feedback is exactly zero in steady hover (Fig. 5b)",
               max(out["filter_feedback_force_max_N"], out["filter_feedback_torque_max_Nm"]), "<=", 0.0, "N | N m"),
         Claim("filter_error_in_bounds", "tracking error stays inside e_p^M in steady hover",
@@ -94,7 +97,7 @@ SPEC = ExperimentSpec(
     variants=(Variant("filter", "proposed filter feedback"),
               Variant("dob", "DOB baseline", aerial_overrides=('core.feedback="dob"',))),
     notes=("Both runs see the same seeded world (mass +4 %, thrust -3 %, 2 %/min battery sag, sensor noise). "
-           f"Steady window = engage + {SETTLE_S:.0f} s to the end; the engage transient (integrals reset on "
-           "engage) is reported separately. The DOB feedback is the deviation from its hover average over "
+           f"Steady window = engage + {SETTLE_S:.0f} s to the end; the engage window (desired pose "
+           "re-anchored, integrals kept) is reported separately. The DOB feedback is the deviation from its hover average over "
            "the first dob.bias_window = 1 s after engaging, scaled by dob.gain = 0.2."),
 )

@@ -2,8 +2,8 @@
 lift it out, carry it back to the take-off position and set it down; relaxed 10 deg attitude bound.
 
 World ``experiments/worlds/pick_and_place_steep.toml``: the back obstacle is moved so the geometry
-only admits a pick at >= 57.5 deg nose-down (see that file); the thrust budget (3 % mass mismatch)
-allows at most ~64 deg. "Pitch at the pick" is the true pitch at the first period the hook holds the
+only admits a pick at >= 57.5 deg nose-down (see that file); the thrust budget (T_max - T_margin = 9.7 N)
+allows at most ~65 deg. "Pitch at the pick" is the true pitch at the first period the hook holds the
 box; "commanded" thrust is ||T_i|| before the clip to T_max (``T_max - thrust_margin``).
 """
 
@@ -94,7 +94,8 @@ SPEC = ExperimentSpec(
     operator_short="pick_and_place_short", metrics=metrics, figures=figures,
     aerial_overrides=("core.interaction.theta_R_deg=10.0",),
     notes=("theta_R = 10 deg (paper V.A, omnidirectionality test). Back obstacle moved to x = 1.665 so the "
-           "geometry forces >= 57.5 deg at the pick; 3 % mass mismatch kept, so hovering costs 9.7-9.9 N of "
-           "the 10 N rotor limit at 60-62 deg: the box (0.2 kg) is lifted by pitching back about B1. The short "
+           "geometry forces >= 57.5 deg at the pick; hovering at 60-62 deg costs 9.4-9.6 N of the filter's "
+           "9.7 N threshold (T_max - T_margin), with inertia (+10 %) and CoM (4 mm) mismatch: the box (0.2 kg) "
+           "is lifted by pitching back about B1. The short "
            "(CI) run stops once the box is above the obstacles; the full run carries it back and sets it down."),
 )

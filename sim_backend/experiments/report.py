@@ -16,38 +16,33 @@ from typing import Any
 from sim_backend.experiments import registry
 from sim_backend.experiments.runner import fmt
 
-FINDINGS = """## Findings: what is not reproduced, and why
+FINDINGS = """## Findings: choices that differ from the paper, and what is not reproduced
 
-* **Engage transient (free_flight, all scenarios).** `AerialCore.reset()` (called on every engage)
-  zeroes the controller's robust integrals. With the free-flight mismatch (mass +4 %, thrust -3 %) the
-  vehicle then sags ~4 cm below the re-anchored pose for ~1.5 s, beyond e_p^M, and the proposed
-  feedback renders ~0.6 N downwards (`filter_engage_transient_*`). The claim is therefore stated over
-  the steady hover window (engage + 4 s). Suggested fix (aerial core): re-anchor the desired pose on
-  engage without zeroing the integrals, as the HOLD path already does. Checked by a monkeypatch
-  (not committed): keeping `ctrl.nu` on re-anchor brings the short run's engage transient from
-  0.63 N / 4.1 cm to 0 N / 1.8 cm.
-* **Saturation ablation (V.F).** With the default anti-windup bound `controller.nu_p_max = 20 N` the
-  push saturates at ~23 N of wall force: without the filter the commanded thrust exceeds T_max
-  (10.6 N) but the vehicle does not destabilize (y/z error 1 cm). With `nu_p_max = 30 N` (full run)
-  the unfiltered run destabilizes as in the paper, but the filtered run then fails too: the robust
-  integral sits in w0 (the part of the wrench the filter cannot shape), keeps winding up against the
-  wall, and the filter can only relieve the loaded rotors by driving the desired pose down and back
-  (saturation feedback up to ~27 N, position excursion 0.86 m, attitude error 26 deg, commanded thrust
-  still 10.4 N). Freezing the integral while the saturation filter is active (monkeypatch, not
-  committed) does *not* fix it (y/z error 0.17 m, ||e_R|| 43 deg): the filter's acceleration-level
-  relief (desired pose driven down and back) fights the interaction filter and the position loop; this
-  needs the aerial core's owners. The loaded rotors are T2 and T5 (the arms at +-90 deg, across the push)
-  rather than the paper's #3/#4 (different numbering/arm layout).
-* **Thrust limit at 97 % load (pick_and_place).** The saturation filter's discrete guard keeps the
-  commanded ||T_i|| within ~1-2.5 % of T_max but not strictly below it at the edge of the thrust
-  budget: 10.25 N for ~50 ms when the box is hooked at 61.5 deg, ~10.02 N while decelerating the
-  descent; 60 ms above T_max in total, the applied thrust is clipped. The paper keeps a safety margin
-  below the hard bound for the same reason (Sec. V.F); the saturation filter has no margin parameter
-  yet (suggested: `saturation.T_margin`).
-* **Pick geometry.** The stock world needs only ~44 deg; `pick_and_place_steep` moves the back obstacle
-  so >= 57.5 deg is required, and the thrust budget (3 % mismatch) caps the pick at ~64 deg. While
-  pitching back with the box the vehicle sags ~10 cm, a rear guard grazes the back obstacle's top
-  (8 N) and the attitude error peaks at 12.6 deg (> the relaxed 10 deg soft bound).
+* **Saturation ablation (V.F) runs with `controller.nu_p_max = 30 N`.** With our default anti-windup
+  bound (20 N) the push levels off at ~23 N of wall force: without the filter the commanded thrust only
+  just exceeds T_max (10.6 N) and the vehicle stays within ~5 mm, so there is nothing to ablate. The
+  paper's premise is an integral authority beyond the thrust budget; with 30 N the unfiltered run
+  saturates every rotor and crashes into the wall, as in Fig. 10a.
+* **W_s weights vertical jerk 10x (`saturation.W_s = [1, 1, 10, 1, 1, 1]`).** The paper leaves W_s to the
+  user. With W_s = I the filter relieves the loaded rotors partly by accelerating the desired pose
+  downwards; that relief lasts only while the pose keeps descending, so in the 30 N ablation the
+  vehicle sank 0.67 m along the wall, the wall friction at the tool tip (0.4 m ahead of B1) twisted it
+  and the attitude error reached 0.4 rad. Horizontal relief can be held by a position offset; with the
+  vertical weight the filter keeps every ||T_i|| <= 9.79 N, y/z errors within 2.1 cm and ||e_R|| within
+  1.8 deg. Its saturation feedback averages (-7.5, +0.6, -0.2) N (the paper: -x, -y, -z). Not "slight"
+  as in the paper: while the filter is active (70 % of the run) the desired pose creeps along and down
+  the wall, 0.40 m in 30 s, with the tracking errors inside their bounds.
+* **Thrust margin (`saturation.T_margin = 0.3 N`).** As in the paper (Sec. V.F) the filter's threshold
+  sits below the hard bound: it enforces ||T_i|| <= T_max - T_margin = 9.7 N, and the discrete-time
+  overshoot (the filter shapes only the jerk part G dxi_d of the wrench; w0 keeps changing with the
+  state and the integrals between periods) stays inside the margin: commanded <= 9.90 N in
+  pick_and_place, <= 9.79 N in the ablation. Without the margin the pick reached 10.25 N for ~50 ms.
+* **Pick geometry and thrust budget.** The stock world needs only ~44 deg; `pick_and_place_steep` moves
+  the back obstacle so >= 57.5 deg is required. At 60 deg the least-norm allocation needs 9.43 N per
+  rotor for the nominal 3.2 kg (9.72 N for a 3 % heavier vehicle, above the filter's 9.7 N threshold:
+  the filter then refuses to pitch that far and no pick >= 60 deg is possible). The pick scenario
+  therefore models inertia (+10 %) and CoM (4 mm) mismatch instead of mass mismatch; the box is hooked
+  at 61.9 deg and lifted by pitching back, attitude error <= 9.0 deg (relaxed bound 10 deg).
 * **DOB baseline magnitude.** With `dob.gain = 0.2` the baseline's drifting wrench (<= 0.28 N) keeps the
   free handle within 5 mm, inside the master's 1 cm deadband: the wrench drifts as in Fig. 5a, but unlike
   the paper the drift does not turn into commands that move the AM.

@@ -1,7 +1,7 @@
 """Paper V.F (Fig. 10): static push into a wall at a constant 0.15 m/s, with and without the saturation
-filter. With the default controller (robust-integral bound nu_p_max = 20 N) the push saturates at
-~23 N of wall force: without the filter a rotor's commanded thrust exceeds T_max, but the vehicle does
-not destabilize (that needs a larger integral authority; see the full run) -> that claim is xfail."""
+filter, both with a robust-integral bound nu_p_max = 30 N (integral authority beyond the thrust budget).
+Without the filter a rotor saturates and the vehicle leaves its bounds; with it every rotor stays below
+T_max (the filter's threshold is T_max - T_margin) and the vehicle stays within its bounds."""
 
 from __future__ import annotations
 
@@ -45,8 +45,6 @@ def test_command_is_constant_0_15_m_s(abl):
         assert abs(v.mean() - 0.15) < 0.01 and v.std() < 0.005
 
 
-@pytest.mark.xfail(strict=True, reason="default nu_p_max = 20 N caps the push: no destabilization without "
-                   "the filter in the short run (it does with nu_p_max = 30 N, full run)")
 def test_without_the_filter_the_lateral_deviation_grows_beyond_the_bound(abl):
     _, rec = abl
     assert check(rec, "nofilter_lateral_deviation", ">", E_P_MAX) > E_P_MAX

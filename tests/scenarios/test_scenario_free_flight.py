@@ -1,5 +1,5 @@
-"""Paper V.B (Fig. 4-5): in steady hover with model mismatch the proposed feedback is exactly zero,
-the momentum-based DOB baseline's is not (and it drifts)."""
+"""Paper V.B (Fig. 4-5): in hover with model mismatch the proposed feedback is exactly zero (from the
+moment teleoperation engages), the momentum-based DOB baseline's is not (and it drifts)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,12 @@ def test_proposed_feedback_is_exactly_zero_in_steady_hover(ff):
     res, rec = ff
     assert check(rec, "filter_feedback_zero", "<=", 0.0) == 0.0
     assert check(rec, "filter_error_in_bounds", "<=", 0.025) <= 0.025  # e_p^M, paper V.A
+
+
+def test_proposed_feedback_is_zero_while_engaging(ff):
+    _, rec = ff
+    assert check(rec, "filter_feedback_zero_engage", "<=", 0.0) == 0.0
+    assert rec["metrics"]["filter_engage_transient_e_p_max_m"] <= 0.025  # re-anchored, integrals kept
 
 
 def test_dob_baseline_feedback_is_clearly_nonzero_and_drifts(ff):
