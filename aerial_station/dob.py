@@ -29,7 +29,10 @@ class DobParams:
     K_f: float = field(default=10.0, metadata=doc("translational observer bandwidth [1/s]"))
     K_t: float = field(default=10.0, metadata=doc("rotational observer bandwidth [1/s]"))
     bias_window: float = field(default=1.0, metadata=doc("hover-average window after reset [s]"))
-    gain: Vec6 = field(default=(0.2, 0.2, 0.2, 0.2, 0.2, 0.2), metadata=doc("feedback scale per axis"))
+    gain: Vec6 = field(
+        default=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+        metadata=doc("feedback scale per axis (1: the deviation itself, as in the paper V.B)"),
+    )
 
     def __post_init__(self) -> None:
         if self.K_f <= 0 or self.K_t <= 0 or self.bias_window < 0:

@@ -22,6 +22,8 @@ SETTLE_S = 4.0  # engage transient excluded from the steady window [s]
 E_P_MAX = 0.025  # paper V.A position-error bound [m]
 DOB_RMS_MIN_N = 0.02  # the baseline's feedback force must be at least this (clearly non-zero) [N]
 DOB_DRIFT_MIN_N = 0.01  # ... and its mean must move at least this between the window's first/last quarter [N]
+DRIFT_MIN_S = 45.0  # runs at least this long (the full one) show the baseline's feedback moving the AM
+VEHICLE_DRIFT_MIN_M = 0.1  # with the baseline the AM drifts at least this far from where it hovered [m]
 
 
 def _steady(r: Run) -> np.ndarray:
@@ -68,6 +70,13 @@ def metrics(runs: dict[str, Run]) -> tuple[dict, list[Claim]]:
         Claim("dob_feedback_drifts", "DOB baseline feedback drifts during hover (mean, first vs last quarter)",
               out["dob_feedback_force_drift_N"], ">=", DOB_DRIFT_MIN_N, "N"),
     ]
+    if f.t[-1] >= DRIFT_MIN_S:  # the drifting baseline pushes the free handle out of its deadband
+        claims += [
+            Claim("dob_moves_vehicle", "with the DOB baseline the feedback drift commands the AM away (Fig. 4a)",
+                  out["dob_vehicle_drift_max_m"], ">=", VEHICLE_DRIFT_MIN_M, "m"),
+            Claim("filter_vehicle_holds", "with the proposed feedback the AM stays where it hovers (Fig. 4b)",
+                  out["filter_vehicle_drift_max_m"], "<=", E_P_MAX, "m"),
+        ]
     return out, claims
 
 
@@ -99,5 +108,6 @@ SPEC = ExperimentSpec(
     notes=("Both runs see the same seeded world (mass +4 %, thrust -3 %, 2 %/min battery sag, sensor noise). "
            f"Steady window = engage + {SETTLE_S:.0f} s to the end; the engage window (desired pose "
            "re-anchored, integrals kept) is reported separately. The DOB feedback is the deviation from its hover average over "
-           "the first dob.bias_window = 1 s after engaging, scaled by dob.gain = 0.2."),
+           "the first dob.bias_window = 1 s after engaging (dob.gain = 1). The full run is long enough for "
+           "the baseline's drift to push the free handle out of its 1 cm deadband and command the AM away."),
 )

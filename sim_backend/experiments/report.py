@@ -43,9 +43,10 @@ FINDINGS = """## Findings: choices that differ from the paper, and what is not r
   the filter then refuses to pitch that far and no pick >= 60 deg is possible). The pick scenario
   therefore models inertia (+10 %) and CoM (4 mm) mismatch instead of mass mismatch; the box is hooked
   at 61.9 deg and lifted by pitching back, attitude error <= 9.0 deg (relaxed bound 10 deg).
-* **DOB baseline magnitude.** With `dob.gain = 0.2` the baseline's drifting wrench (<= 0.28 N) keeps the
-  free handle within 5 mm, inside the master's 1 cm deadband: the wrench drifts as in Fig. 5a, but unlike
-  the paper the drift does not turn into commands that move the AM.
+* **DOB baseline.** The baseline feeds back the deviation of the momentum observer's estimate from its
+  hover average unscaled (`dob.gain = 1`). In the short (18 s) run its drift keeps the free handle inside
+  the master's 1 cm deadband, so only the wrench drifts; the full (60 s) run shows Fig. 4a's loop: the
+  drifting feedback pushes the handle out of the deadband and the commands move the AM away.
 * **Plug.** `sim_backend.objects.Plug` unseats on |hook force| > break_force in any direction, so with
   the stiff 2000 N/m hook a 3 mm approach overshoot after the capture pushes the plug out; the plug
   scenario uses a 400 N/m strap hook (own world file). Suggested fix (sim): count only the pull out of

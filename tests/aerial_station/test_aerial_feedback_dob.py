@@ -56,5 +56,6 @@ def test_dob_estimates_external_force_and_torque():
             rb.step(w, dt / 5)
     assert np.allclose(obs.f_hat, rb.f_ext, atol=0.01)
     assert np.allclose(obs.tau_hat, rb.tau_ext, atol=0.001)
-    assert np.allclose(obs.feedback_world[:3], 0.2 * rb.f_ext, atol=0.01)
-    assert np.allclose(obs.feedback_world[3:], 0.2 * rb.R @ rb.tau_ext, atol=0.002)
+    gain = np.array(obs.params.gain)  # no hover average (bias_window = 0): feedback = gain * estimate
+    assert np.allclose(obs.feedback_world[:3], gain[:3] * rb.f_ext, atol=0.01)
+    assert np.allclose(obs.feedback_world[3:], gain[3:] * (rb.R @ rb.tau_ext), atol=0.002)
