@@ -141,8 +141,12 @@ class Admittance:
 
     def deviation(self, out: np.ndarray) -> np.ndarray:
         """e_ee = [p_d - p_0; e_R] (eq. 10), written into out (6,)."""
+        out[:] = self.deviation_values()
+        return out
+
+    def deviation_values(self) -> tuple[float, float, float, float, float, float]:
+        """e_ee = [p_d - p_0; e_R] (eq. 10) as floats."""
         px, py, pz = self.p_d.tolist()
         p0x, p0y, p0z = self.p0.tolist()
         ex, ey, ez = self.e_R.tolist()
-        out[:] = (px - p0x, py - p0y, pz - p0z, ex, ey, ez)
-        return out
+        return px - p0x, py - p0y, pz - p0z, ex, ey, ez

@@ -50,7 +50,13 @@ def load_pin_model(params: ArmModelParams | None = None) -> pin.Model:
 
 
 class ArmModel:
-    """Dynamics/kinematics evaluator with preallocated outputs (refreshed by ``update``)."""
+    """Dynamics/kinematics evaluator (refreshed by ``update`` / ``update_kinematics``).
+
+    M, C, g, p_ee and R_ee are live read-only views into this model's pinocchio data (eigenpy maps the
+    Eigen storage, which never moves), so refreshing them costs no copy: they always show the last
+    pinocchio evaluation on ``self.data`` (``fk`` and ``gravity`` included). J is rebound to the fresh
+    array pinocchio returns at each refresh: read ``model.J`` after the update, do not keep it across one.
+    Copy anything that must survive the next evaluation."""
 
     def __init__(self, params: ArmModelParams | None = None, model: pin.Model | None = None) -> None:
         self.params = params or ArmModelParams()
@@ -65,46 +71,37 @@ class ArmModel:
         self.tau_max = self.model.effortLimit.copy()
         self.q_neutral = np.asarray(self.params.q_neutral, dtype=float)
         n = self.nv
-        self.M = np.zeros((n, n))  # inertia matrix M(q) (eq. 7)
-        self.C = np.zeros((n, n))  # Coriolis matrix C(q, dq), Christoffel factorisation (eq. 7)
-        self.g = np.zeros(n)  # generalised gravity g(q) (eq. 7)
-        self.J = np.zeros((6, n))  # J_ee(q), LOCAL_WORLD_ALIGNED: [v; omega] of the handle in O
-        self.p_ee = np.zeros(3)  # handle position in O [m]
-        self.R_ee = np.eye(3)  # handle orientation, O <- B2
-        # live views into pinocchio's data (eigenpy maps the Eigen storage, which never moves): reading
-        # them costs no binding call, and copying from them no temporary
         d = self.data
-        self._dM, self._dC = d.M, d.C
+        self.M = d.M  # inertia matrix M(q) (eq. 7); crba's binding symmetrises data.M
+        self.C = d.C  # Coriolis matrix C(q, dq), Christoffel factorisation (eq. 7)
+        self.g = d.g  # generalised gravity g(q) (eq. 7)
+        self.J = np.zeros((6, n))  # J_ee(q), LOCAL_WORLD_ALIGNED: [v; omega] of the handle in O
         oMf = d.oMf[self.ee_id]
-        self._oMf_p, self._oMf_R = oMf.translation, oMf.rotation
+        self.p_ee = oMf.translation  # handle position in O [m]
+        self.R_ee = oMf.rotation  # handle orientation, O <- B2
+        for a in (self.M, self.C, self.g, self.p_ee, self.R_ee):
+            a.flags.writeable = False  # views of pinocchio's data: never written through
         self._lwa = pin.LOCAL_WORLD_ALIGNED
 
     def update(self, q: np.ndarray, dq: np.ndarray) -> None:
         """Refresh M, C, g, J and the handle pose at (q, dq).
 
-        One kinematic pass per quantity pinocchio needs: crba (M, symmetrised by the binding in data.M),
-        computeCoriolisMatrix (C, and on the way oMi and the joint Jacobians data.J, so the frame
-        Jacobian needs no computeJointJacobians of its own), computeGeneralizedGravity (g)."""
+        One kinematic pass per quantity pinocchio needs: crba (M), computeCoriolisMatrix (C, and on the
+        way oMi and the joint Jacobians data.J, so the frame Jacobian needs no computeJointJacobians of
+        its own), computeGeneralizedGravity (g)."""
         m, d = self.model, self.data
         pin.crba(m, d, q)
-        self.M[:] = self._dM
         pin.computeCoriolisMatrix(m, d, q, dq)
-        self.C[:] = self._dC
-        self.g[:] = pin.computeGeneralizedGravity(m, d, q)
-        self._frame(m, d)
+        pin.computeGeneralizedGravity(m, d, q)
+        pin.updateFramePlacement(m, d, self.ee_id)
+        self.J = pin.getFrameJacobian(m, d, self.ee_id, self._lwa)
 
     def update_kinematics(self, q: np.ndarray) -> None:
         """Refresh only J and the handle pose at q (for IK)."""
         m, d = self.model, self.data
         pin.computeJointJacobians(m, d, q)  # also runs forward kinematics
-        self._frame(m, d)
-
-    def _frame(self, m: pin.Model, d: pin.Data) -> None:
-        """Handle placement and Jacobian from data.oMi / data.J (joint Jacobians already computed)."""
         pin.updateFramePlacement(m, d, self.ee_id)
-        self.J[:] = pin.getFrameJacobian(m, d, self.ee_id, self._lwa)
-        self.p_ee[:] = self._oMf_p
-        self.R_ee[:] = self._oMf_R
+        self.J = pin.getFrameJacobian(m, d, self.ee_id, self._lwa)
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Handle pose (p [m], R) in O at q (copies; not for the 1 kHz path)."""
@@ -113,5 +110,6 @@ class ArmModel:
         return oMf.translation.copy(), oMf.rotation.copy()
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
-        """g(q) (eq. 7), a view into pinocchio's data."""
-        return pin.computeGeneralizedGravity(self.model, self.data, q)
+        """g(q) (eq. 7), a view into pinocchio's data (= self.g)."""
+        pin.computeGeneralizedGravity(self.model, self.data, q)
+        return self.g

@@ -89,8 +89,12 @@ class CommandMap:
     def map(self, e_ee: np.ndarray) -> np.ndarray:
         """Returns the live xi_c buffer. Same arithmetic as ``deadband_map`` + rotations + gate, on
         floats (six components: cheaper than a dozen numpy calls)."""
+        return self.map_lists(e_ee.tolist())
+
+    def map_lists(self, e_ee) -> np.ndarray:
+        """``map`` for e_ee given as six floats."""
         x = [0.0] * 6
-        for i, (e, k, l) in enumerate(zip(e_ee.tolist(), self._k_m, self._l, strict=True)):
+        for i, (e, k, l) in enumerate(zip(e_ee, self._k_m, self._l, strict=True)):
             a = abs(e) - l
             if a > 0.0 and e != 0.0:  # (sgn(0) = 0, as np.sign)
                 x[i] = k * (a if e > 0.0 else -a)

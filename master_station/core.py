@@ -41,7 +41,6 @@ from .observer import MomentumObserver, ObserverParams
 
 HOMING, IDLE, ENGAGED, FAULT = "homing", "idle", "engaged", "fault"
 DEFAULT_TOML = Path(__file__).with_name("master_core.toml")
-_sum = np.add.reduce  # no Python-level wrapper: a few us less per call at 1 kHz
 
 
 @dataclass(frozen=True)
@@ -111,8 +110,9 @@ class MasterCore:
         self._n = (n,)  # expected shape of q, dq, tau
         self._ik_iters = pr.ik.iters_per_step
         self._w = np.zeros(6)
-        self._q_des_prev = np.zeros(n)
-        self._dq_des = np.zeros(n)
+        self._q_des_prev: list[float] = [0.0] * n  # IK solution of the previous step
+        self._dq_des: list[float] = [0.0] * n  # its rate, dq_des = (q_des - q_des_prev) / dt
+        self._ext_comp = pr.joint.ext_comp != 0.0
         self._started = False
         self._t_prev = -math.inf
         self.out = MasterOutput(
@@ -174,31 +174,34 @@ class MasterCore:
                 out.mode_rejected = True
         n = self._n
         q, dq, tau = js.q, js.dq, js.tau
-        if (
-            not js.healthy
-            or q.shape != n
-            or dq.shape != n
-            or tau.shape != n
-            or not math.isfinite(float(_sum(q) + _sum(dq) + _sum(tau)))
-        ):
+        if not js.healthy or q.shape != n or dq.shape != n or tau.shape != n:
+            return self._fault()
+        # the per-joint arithmetic below runs on Python floats (one tolist per vector)
+        ql, dql, taul = q.tolist(), dq.tolist(), tau.tolist()
+        if not math.isfinite(sum(ql) + sum(dql) + sum(taul)):  # finite iff every element is
             return self._fault()
         if out.state == FAULT or not self._started:
             self._restart(q)
-        self.dyn.update(q, dq)
+        dyn = self.dyn
+        dyn.update(q, dq)
+        gl = dyn.g.tolist()
         # observer period: the device time between samples when plausible, else the nominal dt
         # (a driver that leaves t at 0 or repeats a stamp must not disable the observer)
         dt = self.dt
         dt_meas = js.t - self._t_prev
         self._t_prev = js.t
         dt_obs = dt_meas if 0.0 < dt_meas < 10.0 * dt else dt
-        w_ext = self.observer.update(dq, tau, dt_obs)
-        w_fb = self.feedback.update(feedback_world, feedback_age)
-        out.feedback_scale = self.feedback.scale
-        self._request(engage)
+        w_ext = self.observer.update_lists(dq, dql, taul, gl, dt_obs)
+        fb = self.feedback
+        w_fb = fb.update(feedback_world, feedback_age)
+        out.feedback_scale = fb.scale
+        if engage is not None:
+            self._request(engage)
         a = self.admittance
-        if out.state == HOMING:
+        state = out.state
+        if state == HOMING:
             self._homing_step()
-        elif out.state == ENGAGED:  # w_ext_hat + w_filt (eq. 9); no haptics while idle
+        elif state == ENGAGED:  # w_ext_hat + w_filt (eq. 9); no haptics while idle
             np.add(w_ext, w_fb, out=self._w)
             a.step(self._w, dt)
         else:
@@ -206,14 +209,14 @@ class MasterCore:
         ik = self.ik
         for _ in range(self._ik_iters):
             ik.iterate(a.p_d, a.R_d)
-        q_des, q_prev, dq_des = ik.q, self._q_des_prev, self._dq_des
-        np.subtract(q_des, q_prev, out=dq_des)
-        dq_des /= dt
-        q_prev[:] = q_des
-        self.joint.compute(q, dq, q_des, dq_des, self.dyn.g, self.observer.r)
-        a.deviation(out.e_ee)
+        q_des = ik.q.tolist()
+        dq_des = [(x - x_prev) / dt for x, x_prev in zip(q_des, self._q_des_prev, strict=True)]
+        self._q_des_prev, self._dq_des = q_des, dq_des
+        self.joint.compute_lists(ql, dql, q_des, dq_des, gl, self.observer.r.tolist() if self._ext_comp else None)
+        e = a.deviation_values()
+        out.e_ee[:] = e
         if out.state == ENGAGED:
-            self.command.map(out.e_ee)
+            self.command.map_lists(e)
         else:
             self.command.zero()
         return out
@@ -224,7 +227,7 @@ class MasterCore:
         p, R = self.kin.fk(q)
         self.admittance.reset(p, R)
         self.ik.reset(q)
-        self._q_des_prev[:] = self.ik.q
+        self._q_des_prev = self.ik.q.tolist()
         self.observer.reset()
         self.feedback.reset()
         self.out.state = HOMING

@@ -22,7 +22,7 @@ import pinocchio as pin
 from teleop.config import doc
 
 from .arm_model import ArmModel
-from .linalg import spd_solve
+from .linalg import dls_buffer, dls_solve, spd_solve
 
 _max, _min = np.maximum.reduce, np.minimum.reduce
 
@@ -56,12 +56,13 @@ class DlsIK:
         self.q = self.q_comfort.copy()  # current solution [rad]
         self.err = np.zeros(6)  # last pose error [m, rad]
         self._err_p, self._err_r = self.err[:3], self.err[3:]  # views, made once
-        self._A = np.zeros((6, 6))
-        self._lam2 = params.damping**2 * np.eye(6)
-        self._z = np.zeros(n)
+        # [J; lambda I] and [k e; lambda z] of the stacked least-squares form (see iterate)
+        self._aug = dls_buffer(6, n, params.damping) if params.damping > 0.0 else None
+        self._rhs = np.zeros(6 + n)
+        self._rhs_z = self._rhs[6:]  # lambda z (a view, made once)
         self._t = np.zeros(n)
-        self._dq = np.zeros(n)
-        self._b = np.zeros(6)
+        self._lam_k_post = params.damping * params.posture_gain
+        self._lam_k_lim = params.damping * params.limit_gain
         self._X = np.eye(3)
         self._band_ok = bool(np.all(self.lo_band <= self.hi_band))  # the clip form of the barrier holds
         self._lo_band, self._hi_band = self.lo_band.tolist(), self.hi_band.tolist()
@@ -78,18 +79,20 @@ class DlsIK:
     def iterate(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
         """One DLS + null-space iteration from self.q; returns the updated self.q.
 
-        dq = J# (k e) + (I - J# J) z is evaluated as J^T x + z with (J J^T + lambda^2 I) x = k e - J z:
-        one 6x6 SPD solve with a vector right-hand side instead of forming J# (6 x n)."""
+        dq = J# (k e) + (I - J# J) z with J# = J^T (J J^T + lambda^2 I)^-1 is, by the push-through identity
+        J^T (J J^T + lambda^2 I)^-1 = (J^T J + lambda^2 I)^-1 J^T, the solution of
+            (J^T J + lambda^2 I) dq = J^T (k e) + lambda^2 z,
+        i.e. the least-squares solution of [J; lambda I] dq = [k e; lambda z]: one LAPACK call (QR) instead
+        of forming J J^T, J z, the 6x6 solve and J^T x. The rotation error is evaluated as
+        R log(R^T R_des) = log(R_des R^T)."""
         pr, m, q = self.params, self.model, self.q
         m.update_kinematics(q)
-        e = self.pose_error(p_des, R_des)
-        J = m.J
-        A = self._A
-        np.dot(J, J.T, out=A)
-        A += self._lam2
-        z, t = self._z, self._t
-        np.subtract(self.q_comfort, q, out=z)
-        z *= pr.posture_gain
+        if self._aug is None:  # lambda = 0: the 6x6 form (min-norm solution)
+            return self._iterate_undamped(p_des, R_des)
+        # rhs = [k e; lambda z]: z = k_post (q_comfort - q) + k_lim barrier(q), written scaled by lambda
+        rhs, lz, t = self._rhs, self._rhs_z, self._t
+        np.subtract(self.q_comfort, q, out=lz)
+        lz *= self._lam_k_post
         # joint-limit barrier max(lo_band - q, 0) - max(q - hi_band, 0): exactly zero unless a joint is
         # inside a margin band (the usual case, checked on floats), then == clip(q, lo_band, hi_band) - q
         if any(x < lo or x > hi for x, lo, hi in zip(q.tolist(), self._lo_band, self._hi_band, strict=True)):
@@ -99,21 +102,40 @@ class DlsIK:
                 t -= q
             else:
                 t[:] = np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0)
-            t *= pr.limit_gain
-            z += t
-        b = self._b
-        np.dot(J, z, out=b)
-        np.subtract(e if pr.gain == 1.0 else pr.gain * e, b, out=b)
-        dq = self._dq
-        np.dot(spd_solve(A, b), J, out=dq)  # J^T x
-        dq += z
+            t *= self._lam_k_lim
+            lz += t
+        px, py, pz = p_des.tolist()
+        ax, ay, az = m.p_ee.tolist()
+        rx, ry, rz = pin.log3(np.dot(R_des, m.R_ee.T)).tolist()
+        g = pr.gain
+        rhs[:6] = (g * (px - ax), g * (py - ay), g * (pz - az), g * rx, g * ry, g * rz)
+        aug = self._aug
+        aug[:6] = m.J
+        return self._apply(q, dls_solve(aug, rhs))
+
+    def _apply(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """q <- clip(q + dq, lo, hi) with ||dq||_inf <= max_step (dq may be scaled in place)."""
+        ms = self.params.max_step
         peak = max(_max(dq), -_min(dq))  # = max |dq_i| (ufunc reduces: no ndarray-method wrapper)
-        if peak > pr.max_step:
-            dq *= pr.max_step / peak
+        if peak > ms:
+            dq *= ms / peak
         q += dq
         np.minimum(q, self.hi, out=q)  # joint limits (clip without np.clip's wrapper cost)
         np.maximum(q, self.lo, out=q)
         return q
+
+    def _iterate_undamped(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
+        """lambda = 0: dq = J^T x + z with (J J^T) x = k e - J z (the min-norm step)."""
+        pr, m, q = self.params, self.model, self.q
+        e = self.pose_error(p_des, R_des)
+        J = m.J
+        z = pr.posture_gain * (self.q_comfort - q)
+        if self._band_ok:
+            z += pr.limit_gain * (np.minimum(np.maximum(q, self.lo_band), self.hi_band) - q)
+        else:
+            z += pr.limit_gain * (np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0))
+        dq = np.dot(spd_solve(np.dot(J, J.T), pr.gain * e - np.dot(J, z)), J) + z
+        return self._apply(q, dq)
 
     def reset(self, q: np.ndarray) -> None:
         self.q[:] = np.clip(q, self.lo, self.hi)

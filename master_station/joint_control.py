@@ -21,6 +21,7 @@ on the shoulder and a stiff-enough wrist for the handle to track the admittance 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from math import tanh
 
 import numpy as np
 
@@ -45,6 +46,10 @@ class JointControlParams:
     tau_scale: float = field(default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]"))
 
 
+def _floats(x) -> list[float]:
+    return np.asarray(x, dtype=float).tolist()
+
+
 class JointPD:
     """Torque law above, with preallocated output."""
 
@@ -61,13 +66,15 @@ class JointPD:
         self.kp = np.asarray(params.kp, dtype=float)
         self.kd = np.asarray(params.kd, dtype=float)
         self.tau_max = params.tau_scale * np.asarray(tau_max, dtype=float)
-        self._neg_tau_max = -self.tau_max
         self.b = params.friction_ff * (np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous))
         self.fc = params.friction_ff * (np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb))
         self.eps = friction_eps
         self.tau = np.zeros(n)  # commanded joint torque tau^[jnt] [N m]
         self.saturated = np.zeros(n, dtype=bool)
+        self._neg_tau_max = -self.tau_max
         self._t = np.zeros(n)
+        self._kp, self._kd, self._b, self._fc = (x.tolist() for x in (self.kp, self.kd, self.b, self.fc))
+        self._tau_max = self.tau_max.tolist()
 
     def compute(
         self,
@@ -78,26 +85,34 @@ class JointPD:
         g: np.ndarray,
         r: np.ndarray | None = None,
     ) -> np.ndarray:
-        tau, t = self.tau, self._t
-        np.subtract(q_des, q, out=tau)
-        tau *= self.kp
-        np.subtract(dq_des, dq, out=t)
-        t *= self.kd
-        tau += t
-        tau += g
-        np.multiply(self.b, dq_des, out=t)
-        tau += t
-        np.divide(dq_des, self.eps, out=t)
-        np.tanh(t, out=t)
-        t *= self.fc
-        tau += t
-        if r is not None and self.params.ext_comp != 0.0:
-            tau -= self.params.ext_comp * r
-        np.abs(tau, out=t)
+        fl = _floats
+        return self.compute_lists(fl(q), fl(dq), fl(q_des), fl(dq_des), fl(g), None if r is None else fl(r))
+
+    def compute_lists(
+        self,
+        q: list[float],
+        dq: list[float],
+        q_des: list[float],
+        dq_des: list[float],
+        g: list[float],
+        r: list[float] | None = None,
+    ) -> np.ndarray:
+        """``compute`` with the per-joint torque law fused on Python floats (same operations, same order),
+        then saturation flags and clip on the array; returns the live tau buffer."""
+        eps = self.eps
+        tau = [(qd - qi) * kp + (dqd - dqi) * kd + gi + bi * dqd + fi * tanh(dqd / eps)
+               for qi, dqi, qd, dqd, gi, kp, kd, bi, fi in zip(
+                   q, dq, q_des, dq_des, g, self._kp, self._kd, self._b, self._fc, strict=True)]
+        k = self.params.ext_comp
+        if r is not None and k != 0.0:
+            tau = [t - k * ri for t, ri in zip(tau, r, strict=True)]
+        out, t = self.tau, self._t
+        out[:] = tau
+        np.abs(out, out=t)
         np.greater(t, self.tau_max, out=self.saturated)  # before clipping
-        np.minimum(tau, self.tau_max, out=tau)
-        np.maximum(tau, self._neg_tau_max, out=tau)
-        return tau
+        np.minimum(out, self.tau_max, out=out)
+        np.maximum(out, self._neg_tau_max, out=out)
+        return out
 
     def gravity_only(self, g: np.ndarray) -> np.ndarray:
         np.clip(g, -self.tau_max, self.tau_max, out=self.tau)

@@ -24,6 +24,7 @@ the result is then clamped to a maximum force/torque norm.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from math import tanh
 
 import numpy as np
 
@@ -60,14 +61,13 @@ class MomentumObserver:
         self.a = np.exp(-self._k_e * self.dt)  # exp(-K_E dt)
         self._1ma = 1.0 - self.a
         self._dt_a = self.dt  # the dt that self.a was computed for
+        self._a_l, self._1ma_l = self.a.tolist(), self._1ma.tolist()
         self.b = np.asarray(params.friction_viscous, dtype=float)
         self.fc = np.asarray(params.friction_coulomb, dtype=float)
+        self._b_l, self._fc_l = self.b.tolist(), self.fc.tolist()
         self.r = np.zeros(n)  # residual r ~ tau_ext (eq. 8) [N m]
         self.w_ext = np.zeros(6)  # w_ext_hat = [f; tau] at the handle, in O [N, N m]
-        self._p_prev = np.zeros(n)  # generalised momentum at the previous sample
-        self._p = np.zeros(n)
-        self._y = np.zeros(n)
-        self._t = np.zeros(n)
+        self._p_prev: list[float] = [0.0] * n  # generalised momentum at the previous sample
         self._Jr = np.zeros(6)
         self._A = np.zeros((6, 6))
         self._lam2 = params.damping**2 * np.eye(6)
@@ -84,43 +84,40 @@ class MomentumObserver:
         ``dt``: measured time since the previous sample (default: the nominal period); with a
         jittery real loop the momentum difference must be divided by the time that really passed.
         """
+        return self.update_lists(dq, dq.tolist(), tau.tolist(), self.model.g.tolist(), dt)
+
+    def update_lists(self, dq: np.ndarray, dql: list[float], taul: list[float], gl: list[float],
+                     dt: float | None = None) -> np.ndarray:
+        """``update`` with dq also given as floats (dql) and tau, g(q) as floats: the per-joint
+        arithmetic runs on Python floats (on 7-vectors each numpy call costs more than its arithmetic)."""
         m = self.model
         if dt is None:
             dt = self.dt
         elif dt != self._dt_a and abs(dt - self._dt_a) > 1e-9:
             self.a = np.exp(-self._k_e * dt)
             self._1ma = 1.0 - self.a
+            self._a_l, self._1ma_l = self.a.tolist(), self._1ma.tolist()
             self._dt_a = dt
-        p = self._p
-        np.dot(m.M, dq, out=p)  # p = M(q) dq
+        p = np.dot(m.M, dq).tolist()  # p = M(q) dq
         if not self._started:
-            self._p_prev[:] = p
+            self._p_prev = p
             self._started = True
             return self.w_ext
-        y, t = self._y, self._t
-        np.subtract(p, self._p_prev, out=y)
-        y /= dt
-        y -= tau
-        np.dot(dq, m.C, out=t)  # C^T dq (eq. 8), without materialising the transpose
-        y -= t
-        y += m.g
-        # - tau_f (nominal friction) = b dq + f_c tanh(dq / eps)
-        np.multiply(self.b, dq, out=t)
-        y += t
-        np.divide(dq, self.params.friction_eps, out=t)
-        np.tanh(t, out=t)
-        t *= self.fc
-        y += t
-        r = self.r
-        r *= self.a
-        y *= self._1ma
-        r += y
-        self._p, self._p_prev = self._p_prev, p  # this sample's momentum becomes the previous one
+        ct = np.dot(dq, m.C).tolist()  # C^T dq (eq. 8), without materialising the transpose
+        eps = self.params.friction_eps
+        # y = (p - p_prev) / dt - tau - C^T dq + g - tau_f,  -tau_f = b dq + f_c tanh(dq / eps)  (nominal friction)
+        # r = a r + (1 - a) y
+        r = [ri * ai + ((pi - ppi) / dt - ti - ci + gi + bi * di + fi * tanh(di / eps)) * oi
+             for ri, ai, oi, pi, ppi, ti, ci, gi, bi, di, fi in zip(
+                 self.r.tolist(), self._a_l, self._1ma_l, p, self._p_prev, taul, ct, gl, self._b_l, dql, self._fc_l,
+                 strict=True)]
+        self.r[:] = r
+        self._p_prev = p  # this sample's momentum becomes the previous one
         J = m.J
         A = self._A
         np.dot(J, J.T, out=A)
         A += self._lam2
-        np.dot(J, r, out=self._Jr)
+        np.dot(J, self.r, out=self._Jr)
         fx, fy, fz, tx, ty, tz = spd_solve(A, self._Jr).tolist()  # (J^T)^# r, damped
         pr = self.params
         self.w_ext[:] = clamp_wrench(fx, fy, fz, tx, ty, tz, pr.force_max, pr.torque_max)

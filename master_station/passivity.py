@@ -65,30 +65,44 @@ class PassivityController:
         self.dissipated = np.zeros(2)  # energy the damper took out so far [J]
         self._alpha_max = np.array([params.alpha_max_t, params.alpha_max_r])
         self._out = np.zeros(6)
+        self._alpha_max_l = self._alpha_max.tolist()
+        self._alpha_zero = True  # alpha == 0 (nothing to reset, nothing dissipated)
 
     def reset(self) -> None:
         self.energy[:] = 0.0
         self.alpha[:] = 0.0
+        self._alpha_zero = True
 
     def damp(self, w: np.ndarray, v: np.ndarray, gain: float = 1.0) -> np.ndarray:
         """Wrench to hand on to the intake: w - (alpha / gain) v, so the admittance sees g w - alpha v.
         ``w``, ``v``: port wrench and twist (6,), same frame. Returns a live buffer."""
         out = self._out
         out[:] = w
-        self.alpha[:] = 0.0
+        if not self._alpha_zero:
+            self.alpha[:] = 0.0
+            self._alpha_zero = True
         if not self.params.enabled or gain <= 0.0:
             return out
-        dt = self.dt
-        for i, s in ((0, slice(0, 3)), (1, slice(3, 6))):
-            vs = v[s]
-            v2 = float(vs @ vs)
-            if v2 < self.params.v_min ** 2:
+        # the two 3-D ports on Python floats (cheaper than numpy for 3-vectors)
+        dt, v_min2 = self.dt, self.params.v_min ** 2
+        wl, vl, energy = w.tolist(), v.tolist(), self.energy.tolist()
+        alpha = [0.0, 0.0]
+        ol = list(wl)
+        for i, k in ((0, 0), (1, 3)):
+            vx, vy, vz = vl[k:k + 3]
+            v2 = vx * vx + vy * vy + vz * vz
+            if v2 < v_min2:
                 continue
-            e_pred = float(self.energy[i]) - gain * float(w[s] @ vs) * dt
+            e_pred = energy[i] - gain * (wl[k] * vx + wl[k + 1] * vy + wl[k + 2] * vz) * dt
             if e_pred < 0.0:
-                a = min(-e_pred / (v2 * dt), float(self._alpha_max[i]))
-                self.alpha[i] = a
-                out[s] -= (a / gain) * vs
+                a = min(-e_pred / (v2 * dt), self._alpha_max_l[i])
+                alpha[i] = a
+                c = a / gain
+                ol[k:k + 3] = (ol[k] - c * vx, ol[k + 1] - c * vy, ol[k + 2] - c * vz)
+        if alpha != [0.0, 0.0]:
+            self.alpha[:] = alpha
+            self._alpha_zero = False
+            out[:] = ol
         return out
 
     def observe(self, w_applied: np.ndarray | None, v: np.ndarray) -> None:
@@ -98,7 +112,12 @@ class PassivityController:
                 self.reset()
             return
         dt = self.dt
-        self.energy[0] -= float(w_applied[:3] @ v[:3]) * dt
-        self.energy[1] -= float(w_applied[3:] @ v[3:]) * dt
-        self.dissipated[0] += self.alpha[0] * float(v[:3] @ v[:3]) * dt
-        self.dissipated[1] += self.alpha[1] * float(v[3:] @ v[3:]) * dt
+        fx, fy, fz, tx, ty, tz = w_applied.tolist()
+        vx, vy, vz, ox, oy, oz = v.tolist()
+        e0, e1 = self.energy.tolist()
+        self.energy[:] = (e0 - (fx * vx + fy * vy + fz * vz) * dt, e1 - (tx * ox + ty * oy + tz * oz) * dt)
+        if not self._alpha_zero:
+            a0, a1 = self.alpha.tolist()
+            d0, d1 = self.dissipated.tolist()
+            self.dissipated[:] = (d0 + a0 * (vx * vx + vy * vy + vz * vz) * dt,
+                                  d1 + a1 * (ox * ox + oy * oy + oz * oz) * dt)

@@ -79,14 +79,24 @@ class MasterStation:
         self.passivity = PassivityController(pp, core.params.dt) if (pp.enabled or pp.observe) else None
         self._v_port = np.zeros(6)  # admittance twist [dp_d; R_d Om_d] in O at the start of the step
         self._v_port_w = np.zeros(6)  # same in W
+        R_WO = np.asarray(core.R_WO, dtype=float)
+        self._R_WO = None if np.array_equal(R_WO, np.eye(3)) else R_WO.tolist()
 
     def _port_velocity(self) -> None:
-        a, R_WO = self.core.admittance, self.core.R_WO
-        v = self._v_port
-        v[:3] = a.v_d
-        np.dot(a.R_d, a.om_d, out=v[3:])
-        np.dot(R_WO, v[:3], out=self._v_port_w[:3])
-        np.dot(R_WO, v[3:], out=self._v_port_w[3:])
+        """v = [dp_d; R_d Om_d] in O and in W (floats: cheaper than numpy for 3-vectors)."""
+        a = self.core.admittance
+        vx, vy, vz = a.v_d.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = a.R_d.tolist()
+        ox, oy, oz = a.om_d.tolist()
+        wx, wy, wz = r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz
+        self._v_port[:] = (vx, vy, vz, wx, wy, wz)
+        if self._R_WO is None:  # R_WO = I
+            self._v_port_w[:] = (vx, vy, vz, wx, wy, wz)
+            return
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._R_WO
+        self._v_port_w[:] = (a00 * vx + a01 * vy + a02 * vz, a10 * vx + a11 * vy + a12 * vz,
+                             a20 * vx + a21 * vy + a22 * vz, a00 * wx + a01 * wy + a02 * wz,
+                             a10 * wx + a11 * wy + a12 * wz, a20 * wx + a21 * wy + a22 * wz)
 
     def _event(self, severity: str, code: str, text: str, now: int) -> None:
         self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)

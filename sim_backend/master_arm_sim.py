@@ -13,7 +13,9 @@ noise (optionally quantised); tau is the applied (clipped) torque, as Dynamixel-
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from math import tanh
 
 import numpy as np
 import pinocchio as pin
@@ -65,11 +67,9 @@ class MasterArmSim:
         self.clip_count = 0  # steps in which at least one joint torque was clipped
         self.healthy, self.fault = True, ""
         self._q_res = 2.0 * np.pi / pr.encoder_counts if pr.encoder_counts > 0 else 0.0
-        self._twist = np.zeros(6)
         self._tau = np.zeros(n)
-        self._tmp = np.zeros(n)
         self._neg_tau_max = -self.tau_max
-        self._neg_b = -self.b
+        self._neg_b_l, self._fc_l = (-self.b).tolist(), self.fc.tolist()
         self._lo, self._hi = self.arm.q_lower.tolist(), self.arm.q_upper.tolist()
 
     # ---- MasterDevice -----------------------------------------------------------------------
@@ -79,10 +79,13 @@ class MasterArmSim:
             q = self.rng.standard_normal(n)
             q *= pr.q_noise
             q += self.q
+            if self._q_res > 0:
+                q /= self._q_res
+        elif self._q_res > 0:
+            q = self.q / self._q_res
         else:
             q = self.q.copy()
         if self._q_res > 0:
-            q /= self._q_res
             np.rint(q, out=q)  # = np.round (half to even)
             q *= self._q_res
         if pr.dq_noise > 0:
@@ -99,7 +102,8 @@ class MasterArmSim:
 
     def write_torque(self, tau: np.ndarray) -> None:
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != self.tau_cmd.shape or not _all(np.isfinite(tau)):
+        # a sum is finite iff every element is, unless huge finite values overflow: then check one by one
+        if tau.shape != self.tau_cmd.shape or not (math.isfinite(sum(tau.tolist())) or _all(np.isfinite(tau))):
             self.tau_cmd[:] = 0.0  # malformed command: zero torque (never raises)
             return
         self.tau_cmd[:] = tau
@@ -115,39 +119,37 @@ class MasterArmSim:
 
     # ---- physics ---------------------------------------------------------------------------
     def step(self, dt: float | None = None) -> None:
+        """One physics step; the joint torque sum is fused on Python floats (same operations and order as
+        the array form: on 7-vectors a chain of numpy calls costs more than its arithmetic)."""
         dt = self.params.dt if dt is None else dt
         m, d, arm = self.model, self.data, self.arm
-        tau_app, tau_cmd, q, dq, tmp = self.tau_app, self.tau_cmd, self.q, self.dq, self._tmp
+        q, dq, tau_app, tau_cmd = self.q, self.dq, self.tau_app, self.tau_cmd
         np.maximum(tau_cmd, self._neg_tau_max, out=tau_app)  # = np.clip(tau_cmd, -tau_max, tau_max)
         np.minimum(tau_app, self.tau_max, out=tau_app)
         if _any(tau_app != tau_cmd):
             self.clip_count += 1
         arm.update_kinematics(q)
         J = arm.J
-        twist = self._twist
-        np.dot(J, dq, out=twist)  # handle twist [v; omega], W-aligned
-        self.w_hand[:] = self.hand.wrench(self.t, arm.p_ee, arm.R_ee, twist[:3], twist[3:])
-        tau = self._tau
-        np.dot(self.w_hand, J, out=self.tau_ext)  # J^T w
+        # handle twist [v; omega] = J dq, W-aligned -> hand wrench -> tau_ext = J^T w
+        self.w_hand[:] = self.hand.wrench_values(self.t, arm.p_ee, arm.R_ee, np.dot(J, dq).tolist())
+        tau_ext = self.tau_ext
+        np.dot(self.w_hand, J, out=tau_ext)
         # tau_f = -b dq - f_c tanh(dq / eps), summed as (tau_app + tau_f) + tau_ext
-        np.multiply(self._neg_b, dq, out=tau)
-        np.divide(dq, self.params.friction_eps, out=tmp)
-        np.tanh(tmp, out=tmp)
-        tmp *= self.fc
-        tau -= tmp
-        np.add(tau_app, tau, out=tau)
-        tau += self.tau_ext
+        eps = self.params.friction_eps
+        tau = self._tau
+        tau[:] = [ta + (nb * v - tanh(v / eps) * fc) + te for ta, nb, v, fc, te in zip(
+            tau_app.tolist(), self._neg_b_l, dq.tolist(), self._fc_l, tau_ext.tolist(), strict=True)]
         ddq = pin.aba(m, d, q, dq, tau)
         ddq *= dt
-        dq += ddq
-        np.multiply(dq, dt, out=tmp)
-        q += tmp
+        dq += ddq  # semi-implicit Euler
+        np.multiply(dq, dt, out=tau)
+        q += tau
         hit = False
         for x, lo, hi in zip(q.tolist(), self._lo, self._hi, strict=True):
             if x < lo or x > hi:
                 hit = True
                 break
-        if hit:
+        if hit:  # joint stops: inelastic
             lo, hi = arm.q_lower, arm.q_upper
             mask = (q < lo) | (q > hi)
             np.clip(q, lo, hi, out=q)

@@ -40,9 +40,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 
 from teleop.config import doc, load
-from teleop.lie import exp_so3, log_so3
+from teleop.lie import log_so3
 
 Kind = Literal["hold", "move", "push", "wrench", "release", "none"]
 Vec3 = tuple[float, float, float]
@@ -120,16 +121,21 @@ class OperatorHand:
         return self._seg_i
 
     def wrench(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """[f; tau] on the handle (the live ``self.w`` buffer)."""
+        self.w[:] = self.wrench_values(t, p, R, v.tolist() + omega.tolist())
+        return self.w
+
+    def wrench_values(self, t: float, p: np.ndarray, R: np.ndarray, twist: list[float]) -> tuple[float, ...]:
+        """``wrench`` with the handle twist [v; omega] as six floats; returns the wrench as six floats
+        (``wrench`` also keeps them in ``self.w``)."""
         i = self._segment_index(t)
         seg = self.params.segments[i]
-        w, pr, kind = self.w, self.params, seg.kind
+        pr, kind = self.params, seg.kind
         if kind == "release" or kind == "none":
             self._p_anchor = None
-            w[:] = 0.0
-            return w
+            return _ZERO6
         if kind == "wrench":
-            w[:3], w[3:] = seg.force, seg.torque
-            return w
+            return (*seg.force, *seg.torque)
         if self._p_anchor is None:  # grasp: anchor where the handle is
             self._p_anchor, self._R_anchor = p.copy(), R.copy()
             self._Rt_key = None
@@ -138,32 +144,34 @@ class OperatorHand:
             s = _quintic((t - self._starts_list[i]) / seg.move_time) if seg.move_time > 0 else 1.0
         key = (id(self._p_anchor), i, s)
         if key != self._Rt_key:  # the intended pose changes only while a move is under way
-            self.p_target[:] = self._p_anchor + s * np.asarray(seg.offset)
-            self._Rt = exp_so3(s * np.asarray(seg.rot_offset)) @ self._R_anchor
+            (ax, ay, az), (ox, oy, oz) = self._p_anchor.tolist(), seg.offset
+            self.p_target[:] = (ax + s * ox, ay + s * oy, az + s * oz)
+            rx, ry, rz = seg.rot_offset
+            self._Rt = np.dot(pin.exp3(np.array((s * rx, s * ry, s * rz))), self._R_anchor)  # = exp_so3(.) @ R_a
             self._Rt_key = key
         tx, ty, tz = self.p_target.tolist()
         px, py, pz = p.tolist()
         kt = pr.stiffness_t
         fx, fy, fz = kt * (tx - px), kt * (ty - py), kt * (tz - pz)
         if kind == "push":
-            f = np.array((fx, fy, fz))
-            n = math.sqrt(f.dot(f))  # = np.linalg.norm(f) (the same BLAS dot)
+            n = math.sqrt(fx * fx + fy * fy + fz * fz)
             if n > seg.force_max:
                 c = seg.force_max / n
                 fx, fy, fz = fx * c, fy * c, fz * c
-        rx, ry, rz = _log_so3(self._Rt @ R.T)
-        vx, vy, vz = v.tolist()
-        ox, oy, oz = omega.tolist()
+        rx, ry, rz = _log_so3(np.dot(self._Rt, R.T))
+        vx, vy, vz, ox, oy, oz = twist
         dt_, kr, dr = pr.damping_t, pr.stiffness_r, pr.damping_r
-        w[:] = (fx - dt_ * vx, fy - dt_ * vy, fz - dt_ * vz, kr * rx - dr * ox, kr * ry - dr * oy, kr * rz - dr * oz)
-        return w
+        return (fx - dt_ * vx, fy - dt_ * vy, fz - dt_ * vz, kr * rx - dr * ox, kr * ry - dr * oy, kr * rz - dr * oz)
+
+
+_ZERO6 = (0.0,) * 6
 
 
 def _log_so3(R: np.ndarray) -> tuple[float, float, float]:
     """teleop.lie.log_so3 (same formula and branches) in scalar arithmetic."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
     cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
-    theta = float(np.arccos(cos_t))  # numpy's acos, as log_so3 (math.acos differs in the last bit)
+    theta = math.acos(cos_t)  # (numpy's arccos, as in log_so3, can differ in the last bit)
     if theta < 1e-9 or math.pi - theta < 1e-6:
         return tuple(log_so3(R).tolist())
     c = theta / (2.0 * math.sin(theta))

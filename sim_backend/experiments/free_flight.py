@@ -107,7 +107,8 @@ SPEC = ExperimentSpec(
               Variant("dob", "DOB baseline", aerial_overrides=('core.feedback="dob"',))),
     notes=("Both runs see the same seeded world (mass +4 %, thrust -3 %, 2 %/min battery sag, sensor noise). "
            f"Steady window = engage + {SETTLE_S:.0f} s to the end; the engage window (desired pose "
-           "re-anchored, integrals kept) is reported separately. The DOB feedback is the deviation from its hover average over "
-           "the first dob.bias_window = 1 s after engaging (dob.gain = 1). The full run is long enough for "
-           "the baseline's drift to push the free handle out of its 1 cm deadband and command the AM away."),
+           "re-anchored, integrals kept) is reported separately. The DOB feedback is the deviation from its "
+           "hover average over the first dob.bias_window = 1 s after engaging (dob.gain = 1). The full run is "
+           "long enough for the baseline's drift to push the free handle out of its 1 cm deadband and command "
+           "the AM away."),
 )

@@ -89,3 +89,23 @@ def test_barrier_fast_path_equals_the_two_sided_formula():
         ref.reset(q)
         ref._lo_band = [np.inf] * model.nv  # force the array branch whatever q is
         np.testing.assert_array_equal(fast.iterate(p0, R0), ref.iterate(p0, R0))
+
+
+def test_one_iteration_is_the_textbook_dls_step_with_null_space_projection():
+    """The stacked least-squares step equals dq = J# (k e) + (I - J# J) z, J# = J^T (J J^T + lambda^2 I)^-1,
+    with e = [p_des - p; R log(R^T R_des)] and z the posture pull (no joint near its band here)."""
+    model = ArmModel()
+    pr = IKParams(max_step=10.0)  # no step bound, so the raw step is visible
+    ik = DlsIK(model, pr)
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        q0 = model.q_neutral + rng.uniform(-0.3, 0.3, 7)
+        p_des, R_des = model.fk(model.q_neutral + rng.uniform(-0.2, 0.2, 7))
+        model.update_kinematics(q0)
+        J, p, R = model.J.copy(), model.p_ee.copy(), model.R_ee.copy()
+        e = np.r_[p_des - p, R @ pin.log3(R.T @ R_des)]
+        Jp = J.T @ np.linalg.inv(J @ J.T + pr.damping**2 * np.eye(6))
+        z = pr.posture_gain * (ik.q_comfort - q0)
+        dq = Jp @ (pr.gain * e) + (np.eye(7) - Jp @ J) @ z
+        ik.reset(q0)
+        np.testing.assert_allclose(ik.iterate(p_des, R_des) - q0, dq, atol=1e-12)
