@@ -26,8 +26,11 @@ residual (max rounds reached) is in ``guard_violation``.
 Solvers: ``"fast"`` (default) returns jerk_nom when it already satisfies every constraint (then it is
 the exact minimiser) and otherwise calls DAQP directly (jerk scaled to O(1), rows normalised so that
 absolute tolerances mean the same for paper rows and cuts), through one preallocated DAQP workspace per
-row count (``daqp.Model``: update + cold solve), with the per-rotor arithmetic on Python floats; it adds
-the same rows and cuts in the same rounds as the generic path. Any qpsolvers name
+row count (``daqp.Model``: update + cold solve). Its rows and the per-rotor arithmetic stay on Python floats
+in the thrust-increment space u_i = dt A_i jerk (eq. 25): a row is (rotor i, g, s) meaning g^T u_i <= s,
+normalised with the 2 x 2 Gram block (dt A_i)(dt A_i)^T (which is also the seed metric when W_s = I), and
+only the rows added in a round are mapped to jerk space (one matmul); ``C_all``/``d_all`` are written when
+first read. It adds the same rows and cuts in the same rounds as the generic path. Any qpsolvers name
 (``"clarabel"``...) solves the same QP through qpsolvers. If the QP is infeasible or the solver fails the
 result is flagged (``feasible = False``) and ``jerk`` is the caller's fallback (default: zero jerk,
 i.e. keep the current desired acceleration); it is always finite and nothing raises.
@@ -55,7 +58,10 @@ class SaturationFilterParams:
     T_margin: float = field(
         default=0.3, metadata=doc("safety margin: the filter enforces ||T_i|| <= T_max - T_margin [N] (Sec. V.F)")
     )
-    W_s: Vec6 = field(default=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0), metadata=doc("diag of W_s (jerk deviation)"))
+    W_s: Vec6 = field(
+        default=(1.0, 1.0, 10.0, 1.0, 1.0, 1.0),
+        metadata=doc("diag of W_s (jerk deviation; vertical relief costs 10x: it lasts only while descending)"),
+    )
     T_c1: float = field(default=0.005, metadata=doc("nominal-acceleration time constant T_c1 [s]"))
     T_c2: float = field(default=0.005, metadata=doc("nominal-jerk time constant T_c2 [s]"))
     dt: float = field(default=0.005, metadata=doc("control period for the discrete-time guard [s]"))
@@ -129,16 +135,16 @@ class SaturationFilter:
     def __init__(self, params: SaturationFilterParams | None = None, n_rotors: int = 6):
         self.params = p = params or SaturationFilterParams()
         self.n = n_rotors
-        m_max = n_rotors * (2 + p.guard_cuts)  # paper rows + cuts before the first and after each solve
+        self._m_max = m_max = n_rotors * (2 + p.guard_cuts)  # paper rows + cuts before the first and after each solve
         self.Ws = np.array(p.W_s, dtype=float)
         self.H = np.diag(self.Ws)
-        self.C_all = np.zeros((m_max, 6))  # rows 0..n-1: c_i = 2 A_i^T T_i (eq. 27); then guard cuts
-        self.d_all = np.zeros(m_max)
-        self.C = self.C_all[:n_rotors]
+        self._C_all = np.zeros((m_max, 6))  # rows 0..n-1: c_i = 2 A_i^T T_i (eq. 27); then guard cuts
+        self._d_all = np.zeros(m_max)
+        self.C = self._C_all[:n_rotors]
         self._C3 = self.C.reshape(n_rotors, 1, 6)  # view: T_i^T A_i lands in C
         self._TT2 = np.zeros((n_rotors, 2))
         self._r_valid = False
-        self.d = self.d_all[:n_rotors]
+        self.d = self._d_all[:n_rotors]
         self.h = np.zeros(n_rotors)
         self.r = np.zeros(n_rotors)  # discrete-guard radii
         self.f = np.zeros(6)
@@ -146,31 +152,41 @@ class SaturationFilter:
         self._Tn = np.zeros((n_rotors, 2))
         self._blower = np.full(m_max, -1e30)
         self._sense = np.zeros(m_max, dtype=np.int32)
-        # fast path: rows pre-scaled for DAQP as they are added (same scaling as _qp's generic branch)
-        self._Cs_all = np.zeros((m_max, 6))
-        self._ds_all = np.zeros(m_max)
-        self._fs = np.zeros(6)
-        self._neg_Ws = -self.Ws
-        self._iWs_arr = 1.0 / self.Ws
         self._AdtW = np.zeros((n_rotors, 2, 6))
         self._S = np.zeros((n_rotors, 2, 2))
-        self._rn = np.zeros(n_rotors)
-        self._sc = 1.0
-        self._T2x = np.zeros((n_rotors, 1, 2))
-        self._Adt = np.zeros((2 * n_rotors, 6))
-        self._Al: list = []  # rows of dt A as Python lists
-        self._cut_rows: list = []  # this solve's guard cuts (unscaled), in order
-        self._cut_rhs: list = []
+        self._Adt = np.zeros((2 * n_rotors, 6))  # dt A (rows 2i, 2i+1: rotor i)
+        self._iWs_arr = 1.0 / self.Ws
+        self._pend_m = 0  # rows of the last fast solve not yet written to C_all/d_all (see _flush)
         self.result = SaturationResult(self.jerk)
         if p.solver == "fast":
             import daqp
 
+            self._unit_W = bool(np.all(self.Ws == 1.0))
+            self._Adt3 = self._Adt.reshape(n_rotors, 2, 6)
+            self._Adt3T = self._Adt3.transpose(0, 2, 1)
+            self._G2 = np.zeros((n_rotors, 2, 2))
+            self._G2l: list = []
+            self._x = np.zeros(6)
+            self._sc = 1.0
+            self._degenerate = False
+            self._rb: list = []  # rows of the current solve: rotor i, g, s (g^T u_i <= s), s / ||row||
+            self._g0: list = []
+            self._g1: list = []
+            self._s: list = []
+            self._dsl: list = []
+            self._pend_d: list = []
+            self._mq = 0  # rows already in _Cs_all
+            # DAQP rows, scaled as in _qp's generic branch; _Gm[k] = (sc / ||row||) g in rotor i's columns
+            self._Gm = np.zeros((m_max, 2 * n_rotors))
+            self._Cs_all = np.zeros((m_max, 6))
+            self._ds_all = np.zeros(m_max)
+            self._fs = np.zeros(6)
+            self._neg_Ws = -self.Ws
             # one DAQP workspace per row count, allocated once: update + solve costs a fraction of a
             # daqp.solve call (which allocates and parses settings every time). Set up with non-zero rows:
             # DAQP's setup sets zero rows aside and update does not revisit that, so a QP that has a zero
-            # row goes through daqp.solve instead (see _qp)
+            # row goes through daqp.solve instead (see _qp_fast)
             self._daqp_solve = daqp.solve
-            self._degenerate = False
             dummy = np.tile(np.eye(6), (m_max // 6 + 1, 1))
             self._models = []
             for m in range(m_max + 1):
@@ -188,6 +204,7 @@ class SaturationFilter:
     def constraints(self, A: np.ndarray, T: np.ndarray, T_max) -> tuple[np.ndarray, np.ndarray]:
         """(C, d) with C jerk <= d the rows of eq. (27), h floored at h_floor (views into buffers)."""
         p = self.params
+        self._flush()  # rows of an earlier fast solve first: the paper rows below replace its rows
         np.matmul(T[:, None, :], A, out=self._C3)  # T_i^T A_i
         self.C *= 2.0
         np.multiply(T, T, out=self._TT2)
@@ -218,17 +235,10 @@ class SaturationFilter:
     def _qp(self, m: int):
         """Solve rows [:m]. The jerk is scaled to O(1) and rows normalised (paper rows ~1e2, guard cuts
         ~1e-2), so that absolute solver tolerances mean the same thing for every row and back-end.
-        The fast path keeps the scaled rows in ``_Cs_all``/``_ds_all`` (filled by :meth:`_solve_fast`)."""
+        The fast path (:meth:`_qp_fast`) returns (u = dt A jerk as a list, status) instead of the jerk."""
         sv = self.params.solver
         if sv == "fast":
-            Cs, ds, sense = self._Cs_all[:m], self._ds_all[:m], self._sense[:m]
-            if self._degenerate:  # a row the jerk cannot change (||c|| < 1e-12)
-                y, _, flag, _ = self._daqp_solve(self.H, self._fs, Cs, ds, self._blower[:m], sense)
-            else:  # cold start (sense = 0): the same solve as daqp.solve, without its allocations
-                mdl = self._models[m]
-                mdl.update(f=self._fs, A=Cs, bupper=ds, sense=sense)
-                y, _, flag, _ = mdl.solve()
-            return (y * self._sc, "ok") if flag == 1 else (None, f"daqp exitflag {flag}")
+            return self._qp_fast(m)
         C, d = self.C_all[:m], self.d_all[:m]
         sc = max(1.0, float(np.abs(self.f / self.Ws).max()))
         rn = np.sqrt(np.einsum("ij,ij->i", C, C))
@@ -341,12 +351,13 @@ class SaturationFilter:
         return r
 
     def _solve_fast(self, jerk_nom, A, T, T_max, jerk_fallback) -> SaturationResult:
-        """:meth:`solve` for ``solver = "fast"``: the same rows, cuts and rounds as the generic path, with
-        the per-rotor arithmetic on Python floats (2-vectors: far cheaper than small NumPy calls), the
-        rows scaled for DAQP once when they are added, and no QP when jerk_nom is already safe."""
+        """:meth:`solve` for ``solver = "fast"``: the same rows, cuts and rounds as the generic path. The
+        per-rotor arithmetic runs on Python floats (2-vectors: far cheaper than small NumPy calls) and no
+        QP is solved when jerk_nom is already safe. Every row acts on one rotor's u_i = dt A_i jerk
+        (eq. 25): it is kept as (i, g, s) meaning g^T u_i <= s, normalised from the 2 x 2 Gram block
+        (dt A_i)(dt A_i)^T, and turned into DAQP's jerk-space row with one matmul per round (:meth:`_qp_fast`)."""
         p, r, n = self.params, self.result, self.n
         A2 = A.reshape(2 * n, 6)
-        jl = jerk_nom.tolist()
         Aj = (A2 @ jerk_nom).tolist()
         Tl = T.ravel().tolist()
         if isinstance(T_max, float | int):
@@ -365,7 +376,7 @@ class SaturationFilter:
             TT = tc * tc + ts * ts
             h_raw = Tm2[i] - TT
             h = h_raw if h_raw > hf else hf
-            d[i] = di = a_T * h - g_T / h
+            d[i] = di = a_T * h - g_T / h  # eq. (27) right-hand side, h floored (eq. 24)
             if 2.0 * (tc * ac + ts * as_) > di:  # eq. (27) row i
                 paper_violated = True
             if cuts:
@@ -377,54 +388,49 @@ class SaturationFilter:
                     out.append((i, nc, ns, nn))
         if not paper_violated and not out:  # jerk_nom satisfies every row: it is the exact minimiser
             self.jerk[:] = jerk_nom
+            self._pend_m = 0
             r.active, r.feasible, r.status, r.guard_violation, r.n_constraints = False, True, "ok", 0.0, n
             return r
 
-        # paper rows c_i = 2 A_i^T T_i (eq. 27), and their DAQP scaling (jerk / sc, rows normalised)
-        np.multiply(T.reshape(n, 1, 2), 2.0, out=self._T2x)
-        np.matmul(self._T2x, A, out=self._C3)
-        self.d[:] = d
-        self._r_valid = False
-        sc = self._sc = max(1.0, max(map(abs, jl)))
-        rn = self._rn
-        np.einsum("ij,ij->i", self.C, self.C, out=rn)
-        np.sqrt(rn, out=rn)
-        self._degenerate = bool(rn.min() < 1e-12)
-        np.maximum(rn, 1e-12, out=rn)
-        np.multiply(self.C, (sc / rn)[:, None], out=self._Cs_all[:n])
-        np.divide(self.d, rn, out=self._ds_all[:n])
-        np.multiply(self._neg_Ws, jerk_nom, out=self.f)
-        np.divide(self.f, sc, out=self._fs)
+        Adt = self._Adt
+        np.multiply(A2, dt, out=Adt)  # u = dt A jerk (eq. 25)
+        np.matmul(self._Adt3, self._Adt3T, out=self._G2)  # (dt A_i)(dt A_i)^T: row norms in jerk space
+        self._G2l = self._G2.reshape(n, 4).tolist()
+        self._sc = sc = max(1.0, max(map(abs, jerk_nom.tolist())))  # jerk scaled to O(1) for DAQP
+        np.multiply(self._neg_Ws, jerk_nom, out=self._fs)
+        self._fs /= sc
+        self._Gm[: len(self._s)] = 0.0  # the rows of the previous solve
+        self._mq = 0
+        self._degenerate = False
+        for lst in (self._rb, self._g0, self._g1, self._s, self._dsl):
+            lst.clear()
+        self._pend_m, self._pend_d = n, d
+        row = self._add_row
+        for i in range(n):  # eq. (27): T_i^T u_i <= d_i dt / 2
+            row(i, Tl[2 * i], Tl[2 * i + 1], d[i] * dt * 0.5)
         r.status = "ok"
         r.guard_violation = 0.0
-        if cuts:
-            np.multiply(A2, dt, out=self._Adt)  # cut rows are dt n^T A_i
-            self._Al = self._Adt.tolist()
-            self._cut_rows.clear()
-            self._cut_rhs.clear()
-        if out:  # first cuts along seed_direction (as the generic path)
-            S = self._seed_metric()
+        if out:  # first cuts along seed_direction (as the generic path), S_i = (dt A_i) W_s^-1 (dt A_i)^T
+            S = self._G2l if self._unit_W else self._seed_metric()
             for j, (i, nc, ns, _) in enumerate(out):
                 uc, us = seed_direction(S[i], nc, ns, rad[i])
                 out[j] = (i, uc, us, 1.0)
         m = self._add_cuts_fast(Tl, rad, out, n)
-        x = jerk_nom
         for rnd in range(cuts + 1):
             if rnd > 0 or m > n or paper_violated:
                 try:
-                    x, r.status = self._qp(m)
+                    u, r.status = self._qp(m)
                 except Exception as exc:  # a failed solve is data, not an exception in the loop
-                    x, r.status = None, f"error: {type(exc).__name__}"
-                if x is None or not all(map(math.isfinite, x.tolist())):
-                    self._store_cuts(m)
+                    u, r.status = None, f"error: {type(exc).__name__}"
+                if u is None:
+                    self._pend_m = m
                     return self._fail(jerk_fallback, m)
             if not cuts:
                 break
-            Aj = (A2 @ x).tolist()
             out.clear()
             worst = 0.0
-            for i in range(n):
-                nc, ns = Aj[2 * i] * dt + Tl[2 * i], Aj[2 * i + 1] * dt + Tl[2 * i + 1]
+            for i in range(n):  # predicted thrust T_i + dt A_i jerk against the guard disk
+                nc, ns = u[2 * i] + Tl[2 * i], u[2 * i + 1] + Tl[2 * i + 1]
                 nn = sqrt(nc * nc + ns * ns)
                 e = nn - rad[i]
                 if e > 0.0:
@@ -435,44 +441,95 @@ class SaturationFilter:
             if rnd == cuts or worst <= 0.0:
                 break
             m = self._add_cuts_fast(Tl, rad, out, m)
-        self._store_cuts(m)
+        self._pend_m = m
+        x = self._x
         self.jerk[:] = x
         r.feasible, r.n_constraints = True, m
-        xl = x.tolist() if x is not jerk_nom else jl
-        r.active = any(abs(a - b) > 1e-9 * (1.0 + abs(b)) for a, b in zip(xl, jl, strict=True))
+        r.active = any(abs(a - b) > 1e-9 * (1.0 + abs(b)) for a, b in zip(x.tolist(), jerk_nom.tolist(), strict=True))
         return r
 
+    def _add_row(self, i: int, g0: float, g1: float, s: float) -> None:
+        """Row g^T u_i <= s (u_i = dt A_i jerk): its DAQP form, (sc / rn) g in the row's two columns of the
+        (m, 2 n_r) selector ``_Gm`` and s / rn, rn = ||(dt A_i)^T g|| (from the 2 x 2 Gram block)."""
+        G = self._G2l[i]
+        rn2 = g0 * g0 * G[0] + 2.0 * g0 * g1 * G[1] + g1 * g1 * G[3]
+        rn = math.sqrt(rn2) if rn2 > 0.0 else 0.0
+        if rn < 1e-12:  # a row the jerk cannot change
+            rn = 1e-12
+            self._degenerate = True
+        k = len(self._s)
+        f = self._sc / rn
+        Gk = self._Gm[k]
+        Gk[2 * i], Gk[2 * i + 1] = g0 * f, g1 * f
+        self._rb.append(i)
+        self._g0.append(g0)
+        self._g1.append(g1)
+        self._s.append(s)
+        self._dsl.append(s / rn)
+
     def _add_cuts_fast(self, Tl, rad, out, m: int) -> int:
-        """:meth:`_add_cuts` on Python floats. Writes the DAQP-scaled row of each cut; the unscaled rows go
-        to ``C_all``/``d_all`` once per solve (:meth:`_store_cuts`)."""
+        """:meth:`_add_cuts` on Python floats: the cut n^T (T_i + u_i) <= r_i - guard_tol as the row
+        n^T u_i <= max(r_i - guard_tol, 0) - n^T T_i (n = predicted thrust / ``nn``)."""
         k = len(out)
-        if k == 0 or m + k > self.C_all.shape[0]:
+        if k == 0 or m + k > self._m_max:
             return m
-        tol, sc, Al = self.params.guard_tol, self._sc, self._Al
-        Cs, ds, rows, rhss = self._Cs_all, self._ds_all, self._cut_rows, self._cut_rhs
-        hypot = math.hypot
+        tol, row = self.params.guard_tol, self._add_row
         for i, nc, ns, nn in out:
             uc, us = nc / nn, ns / nn
-            row = [uc * a + us * b for a, b in zip(Al[2 * i], Al[2 * i + 1], strict=True)]
-            rhs = max(rad[i] - tol, 0.0) - (uc * Tl[2 * i] + us * Tl[2 * i + 1])
-            rn = hypot(*row)
-            if rn < 1e-12:
-                rn = 1e-12
-                self._degenerate = True
-            s = sc / rn
-            Cs[m] = [v * s for v in row]
-            ds[m] = rhs / rn
-            rows.append(row)
-            rhss.append(rhs)
-            m += 1
-        return m
+            rv = rad[i] - tol
+            row(i, uc, us, (rv if rv > 0.0 else 0.0) - (uc * Tl[2 * i] + us * Tl[2 * i + 1]))
+        return m + k
 
-    def _store_cuts(self, m: int) -> None:
-        """Unscaled guard cuts into ``C_all[n:m]``, ``d_all[n:m]`` (the rows of the last QP, as documented)."""
-        n = self.n
-        if m > n:
-            self.C_all[n:m] = self._cut_rows[: m - n]
-            self.d_all[n:m] = self._cut_rhs[: m - n]
+    def _qp_fast(self, m: int):
+        """Fast path of :meth:`_qp`: rows [:m] to jerk space (only the rows added since the last round), solved by
+        DAQP through a preallocated workspace per row count (daqp.solve if a row is zero: DAQP's workspace
+        update does not revisit rows set aside as zero at setup). The jerk goes to ``_x``; returns
+        (u = dt A jerk as a list, status) or (None, status)."""
+        m0 = self._mq
+        Cs, ds = self._Cs_all, self._ds_all
+        if m > m0:
+            np.matmul(self._Gm[m0:m], self._Adt, out=Cs[m0:m])
+            ds[m0:m] = self._dsl[m0:m]
+            self._mq = m
+        sense = self._sense[:m]
+        if self._degenerate:
+            y, _, flag, _ = self._daqp_solve(self.H, self._fs, Cs[:m], ds[:m], self._blower[:m], sense)
+        else:  # cold start (sense = 0): the same solve as daqp.solve, without its allocations
+            mdl = self._models[m]
+            mdl.update(f=self._fs, A=Cs[:m], bupper=ds[:m], sense=sense)
+            y, _, flag, _ = mdl.solve()
+        if flag != 1:
+            return None, f"daqp exitflag {flag}"
+        x = self._x
+        np.multiply(y, self._sc, out=x)
+        u = (self._Adt @ x).tolist()
+        if not math.isfinite(sum(u)):
+            return None, "daqp: non-finite solution"
+        return u, "ok"
+
+    def _flush(self) -> None:
+        """Write the rows of the last fast solve (paper rows c_i = 2 A_i^T T_i, d_i and the guard cuts
+        dt A_i^T n, in jerk space) into ``C_all``/``d_all`` on first access, not in the 200 Hz path."""
+        m, self._pend_m = self._pend_m, 0
+        if not m:
+            return
+        n, Adt, dt = self.n, self._Adt, self.params.dt
+        for k in range(m):
+            b, sc = self._rb[k], (2.0 / dt if k < n else 1.0)
+            self._C_all[k] = (sc * self._g0[k]) * Adt[2 * b] + (sc * self._g1[k]) * Adt[2 * b + 1]
+            self._d_all[k] = sc * self._s[k]
+        self.d[:] = self._pend_d
+
+    @property
+    def C_all(self) -> np.ndarray:
+        """Rows of the last QP (:attr:`SaturationResult.n_constraints` of them): C_all jerk <= d_all."""
+        self._flush()
+        return self._C_all
+
+    @property
+    def d_all(self) -> np.ndarray:
+        self._flush()
+        return self._d_all
 
     def _fail(self, jerk_fallback, m: int) -> SaturationResult:
         r = self.result

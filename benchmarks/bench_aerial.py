@@ -9,8 +9,10 @@ table and writes JSON.
 read-only with ``git show`` into a temporary directory and imported under another name), interleaved
 with the working tree on the same steps, so that old and new are measured side by side in one run on a
 noisy host. Its outputs are reported, not checked (the working tree may change the algorithm).
+``--baseline-params current`` gives the baseline the working tree's parameter values (field by field, where
+its dataclasses have them) instead of its own defaults, so that only the code differs.
 
-    python benchmarks/bench_aerial.py [--quick] [--steps N] [--baseline HEAD] [--json out.json]
+    python benchmarks/bench_aerial.py [--quick] [--steps N] [--baseline HEAD [--baseline-params current]] [--json F]
 """
 
 from __future__ import annotations
@@ -86,12 +88,26 @@ def load_baseline(rev: str):
         shutil.rmtree(tmp, ignore_errors=True)  # imported: the sources are no longer needed
 
 
-def run(steps: int, compare: bool, baseline: str | None = None) -> dict:
+def convert_params(obj, cls):
+    """``obj`` (a dataclass instance) as an instance of the dataclass ``cls``: the fields ``cls`` shares with it,
+    nested dataclasses converted recursively; the others keep ``cls``'s defaults."""
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if not hasattr(obj, f.name):
+            continue
+        val = getattr(obj, f.name)
+        sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None
+        kw[f.name] = convert_params(val, sub) if dataclasses.is_dataclass(val) and isinstance(sub, type) else val
+    return cls(**kw)
+
+
+def run(steps: int, compare: bool, baseline: str | None = None, baseline_params: str = "own") -> dict:
     v = VehicleParams()
     cores = {"fast": AerialCore(v)}
     if baseline:
-        core_mod, _ = load_baseline(baseline)
-        cores[f"baseline {baseline}"] = core_mod.AerialCore(v)
+        core_mod, params_mod = load_baseline(baseline)
+        bp = convert_params(AerialCoreParams(), params_mod.AerialCoreParams) if baseline_params == "current" else None
+        cores[f"baseline {baseline}"] = core_mod.AerialCore(v, bp)
     if compare:
         for name in REFERENCES:
             cores[name] = AerialCore(v, dataclasses.replace(AerialCoreParams(), solver=name))
@@ -147,10 +163,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-compare", action="store_true", help="time the fast path only")
     ap.add_argument("--baseline", metavar="REV", default=None,
                     help="also time aerial_station as committed at this git revision (e.g. HEAD), interleaved")
+    ap.add_argument("--baseline-params", choices=("own", "current"), default="own",
+                    help="baseline parameters: its own defaults, or the working tree's values (only the code differs)")
     ap.add_argument("--json", "--out", dest="json", type=Path, default=Path("benchmarks/bench_aerial.json"))
     args = ap.parse_args(argv)
     steps = args.steps or (2000 if args.quick else 10000)
-    res = run(steps, compare=not args.no_compare, baseline=args.baseline)
+    res = run(steps, compare=not args.no_compare, baseline=args.baseline, baseline_params=args.baseline_params)
     names = ["fast", *(k for k in res if k.startswith("baseline")), *REFERENCES]
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"AerialCore.step over {steps} steps (interaction active {res['interaction_active']}, "

@@ -194,3 +194,70 @@ def test_seed_direction_is_the_single_rotor_projection():
             assert np.linalg.norm(n - best) < tol
     # no room (r = 0): the plain cutting-plane normal along u0
     assert np.allclose(seed_direction([1.0, 0.0, 0.0, 1.0], 3.0, 4.0, 0.0), (0.6, 0.8))
+
+
+def test_fast_path_rows_equal_generic_rows():
+    """The fast path keeps its rows as (rotor, g, s) in u = dt A jerk and writes C_all/d_all lazily: the same
+    rows (paper rows 2 A_i^T T_i, d_i; guard cuts dt A_i^T n) as the generic path, in the same order."""
+    rng = np.random.default_rng(11)
+    fast = SaturationFilter()
+    slow = SaturationFilter(SaturationFilterParams(solver="daqp"))
+    n_cmp = 0
+    for _ in range(300):
+        jerk_nom, A, T = random_case(rng)
+        a = fast.solve(jerk_nom, A, T, V.T_max)
+        b = slow.solve(jerk_nom, A, T, V.T_max)
+        if not (a.feasible and b.feasible and a.active) or a.n_constraints != b.n_constraints:
+            continue
+        m = a.n_constraints
+        scale = 1.0 + np.abs(slow.C_all[:m]).max(axis=1, keepdims=True)
+        assert np.allclose(fast.C_all[:m] / scale, slow.C_all[:m] / scale, atol=1e-9)
+        assert np.allclose(fast.d_all[:m], slow.d_all[:m], atol=1e-9 * (1 + np.abs(slow.d_all[:m]).max()))
+        n_cmp += 1
+    assert n_cmp > 100
+
+
+def test_fast_path_zero_thrust_rotor_and_weights():
+    """A rotor with T_i = 0 has a zero paper row (DAQP's degenerate-row path); non-unit W_s: the fast path
+    still equals the generic solve and meets the KKT conditions."""
+    rng = np.random.default_rng(12)
+    prm = dict(W_s=(1.0, 2.0, 10.0, 1.0, 0.5, 3.0))
+    fast = SaturationFilter(SaturationFilterParams(**prm))
+    slow = SaturationFilter(SaturationFilterParams(solver="daqp", **prm))
+    n_active = 0
+    for _ in range(300):
+        jerk_nom, A, T = random_case(rng)
+        T[rng.integers(6)] = 0.0
+        a = fast.solve(jerk_nom, A, T, V.T_max)
+        b = slow.solve(jerk_nom, A, T, V.T_max)
+        assert a.feasible and b.feasible and np.all(np.isfinite(a.jerk))
+        assert np.allclose(a.jerk, b.jerk, atol=1e-6 * (1 + np.abs(jerk_nom).max()))
+        m = a.n_constraints
+        fast.constraints(A, T, V.T_max)
+        C, d = fast.C_all[:m], fast.d_all[:m]
+        viol, stat = kkt_residual(fast.H, -fast.H @ jerk_nom, C, d, a.jerk, tol=1e-6)
+        assert viol <= 1e-6 * (1 + np.abs(d).max())
+        assert stat < 1e-6 * (1 + np.linalg.norm(fast.H @ jerk_nom))
+        n_active += a.active
+    assert n_active > 100
+
+
+def test_fast_path_solver_exception_is_flagged_not_raised():
+    """A QP back-end that raises (as injected by the station failsafe test) gives feasible = False and the
+    fallback jerk; the next solve works again."""
+    f = SaturationFilter()
+    rng = np.random.default_rng(13)
+    jerk_nom, A, T = random_case(rng)
+    while f._nominal_is_safe(jerk_nom, A, T, V.T_max):
+        jerk_nom *= 10.0
+    good = f.solve(jerk_nom, A, T, V.T_max).jerk.copy()
+
+    def broken(m):
+        raise RuntimeError("injected")
+
+    f._qp = broken
+    r = f.solve(jerk_nom, A, T, V.T_max, jerk_fallback=np.full(6, 2.0))
+    assert not r.feasible and r.status.startswith("error") and np.array_equal(r.jerk, np.full(6, 2.0))
+    del f._qp
+    r = f.solve(jerk_nom, A, T, V.T_max)
+    assert r.feasible and np.allclose(r.jerk, good)
