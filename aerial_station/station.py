@@ -34,7 +34,7 @@ import numpy as np
 
 from aerial_station.core import AerialCore
 from aerial_station.vehicle_session import SessionStep, VehicleSession, VehicleSessionParams
-from schemas import Event, FeedbackWrench, Status, Telemetry
+from schemas import Event, FeedbackWrench, Stamp, Status, Telemetry
 from teleop import __version__
 from teleop.config import doc
 from teleop.lie import quat_from_R
@@ -42,6 +42,9 @@ from teleop.link import Link
 from teleop.protocols import ActuatorCommand, VehicleBackend
 
 IDLE, ENGAGED, HOLD, FAULT, STOPPED = "IDLE", "ENGAGED", "HOLD", "FAULT", "STOPPED"
+# placeholder stamp of outgoing messages: the link stamps every send itself (seq, latency echo), so the
+# message's own (default) stamp is never on the wire; one shared instance saves a validated Stamp() per send
+_UNSENT = Stamp()
 SignalSink = Callable[[str, dict[str, Any], int], Any]
 
 
@@ -85,7 +88,12 @@ class AerialStation:
         self._xi = np.zeros(6)
         self._xi_world = np.zeros(6)  # latest command twist [v; omega] in W
         self._act = ActuatorCommand(thrust=np.zeros(core.vehicle.n_rotors), tilt=np.zeros(core.vehicle.n_rotors))
-        self._fb_zero = (0.0,) * 6
+        zero = (0.0,) * 6
+        # constant zero-feedback messages (frozen; the link stamps each send), built once
+        self._fb_zero_feasible = FeedbackWrench(w_world=zero, w_interaction_world=zero, w_saturation_world=zero,
+                                                feasible=True, stamp=_UNSENT)
+        self._fb_zero_infeasible = FeedbackWrench(w_world=zero, w_interaction_world=zero,
+                                                  w_saturation_world=zero, feasible=False, stamp=_UNSENT)
         self._prev_flags = ("ok", "ok")
         self._prev_rejects = 0
         self.last_rtt_s: float | None = None
@@ -97,7 +105,7 @@ class AerialStation:
 
     # ---- helpers ---------------------------------------------------------------------------------
     def _event(self, severity: str, code: str, text: str, now: int) -> None:
-        self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)
+        self.link.send("events", Event(severity=severity, code=code, text=text[:1024], stamp=_UNSENT), now)
 
     def _goto(self, state: str, code: str, text: str, now: int, severity: str = "info") -> None:
         if state == self.state:
@@ -109,7 +117,8 @@ class AerialStation:
 
     def _send_status(self, now: int) -> None:
         self.link.send("status", Status(role="aerial", state=self.state, software_version=__version__,
-                                        config_hash=self.config_hash, detail=self.detail[:256]), now)
+                                        config_hash=self.config_hash, detail=self.detail[:256], stamp=_UNSENT),
+                       now)
 
     def _command_fresh(self, now: int) -> tuple[bool, str]:
         if self._cmd is None:
@@ -135,8 +144,7 @@ class AerialStation:
         self.last_state = st
         for sev, code, text in self.session.events():
             self._event(sev, code, text, now)
-        finite = bool(np.isfinite(st.p_world).all() and np.isfinite(st.v_world).all()
-                      and np.isfinite(st.R_world_body).all() and np.isfinite(st.omega_body).all())
+        finite = _state_finite(st)
         fresh, why = self._command_fresh(now)
         cmd = self._cmd
         engaged_cmd = fresh and cmd.engaged
@@ -245,11 +253,9 @@ class AerialStation:
     # ---- outputs ---------------------------------------------------------------------------------
     def _publish_feedback(self, out: Any, now: int) -> None:
         if out is not None and self._zero_feedback:
-            msg = FeedbackWrench(w_world=self._fb_zero, w_interaction_world=self._fb_zero,
-                                 w_saturation_world=self._fb_zero, feasible=True)
+            msg = self._fb_zero_feasible
         elif out is None:
-            msg = FeedbackWrench(w_world=self._fb_zero, w_interaction_world=self._fb_zero,
-                                 w_saturation_world=self._fb_zero, feasible=False)
+            msg = self._fb_zero_infeasible
         else:
             fb, d = out.filter_feedback, out.diag
             msg = FeedbackWrench(
@@ -257,7 +263,7 @@ class AerialStation:
                 w_interaction_world=tuple(fb.interaction_world.tolist()),
                 w_saturation_world=tuple(fb.saturation_world.tolist()),
                 interaction_active=bool(d.interaction_active), saturation_active=bool(d.saturation_active),
-                feasible=bool(d.interaction_feasible and d.saturation_feasible),
+                feasible=bool(d.interaction_feasible and d.saturation_feasible), stamp=_UNSENT,
             )
         self.link.send("wrench", msg, now)
 
@@ -309,8 +315,7 @@ class AerialStation:
 
     def _send_telemetry(self, now: int, out: Any) -> None:
         st, ds = self.last_state, self.core.desired
-        if not (np.isfinite(st.p_world).all() and np.isfinite(st.R_world_body).all()
-                and np.isfinite(st.v_world).all() and np.isfinite(st.omega_body).all()):
+        if not _state_finite(st):
             return  # Telemetry rejects non-finite values; the FAULT status says why
         cs = self.clock.stats()
         d = out.diag if out is not None else None
@@ -324,7 +329,7 @@ class AerialStation:
             solver_status=f"{d.interaction_status}/{d.saturation_status}" if d is not None else "fault",
             solver_time_s=self.core_time_s,
             cycle_p50_s=cs.work_p50_s, cycle_p99_s=cs.work_p99_s, cycle_max_s=cs.work_max_s,
-            overruns=cs.overruns,
+            overruns=cs.overruns, stamp=_UNSENT,
         ), now)
 
     def shutdown(self, reason: str = "shutdown") -> None:
@@ -338,3 +343,17 @@ class AerialStation:
             self._goto(STOPPED, "station.stopped", reason, now)
         except Exception:  # noqa: BLE001
             pass
+
+
+def _state_finite(st: Any) -> bool:
+    """Pose and twist of a VehicleState all finite. Fast path: a finite sum of the 18 numbers means each
+    is finite (a NaN or +-Inf makes it non-finite; only a sum that overflows takes the exact check)."""
+    try:
+        s = (sum(st.p_world.ravel().tolist()) + sum(st.v_world.ravel().tolist())
+             + sum(st.R_world_body.ravel().tolist()) + sum(st.omega_body.ravel().tolist()))
+        if s - s == 0.0:
+            return True
+    except (AttributeError, TypeError):
+        pass
+    return bool(np.isfinite(st.p_world).all() and np.isfinite(st.v_world).all()
+                and np.isfinite(st.R_world_body).all() and np.isfinite(st.omega_body).all())

@@ -1,4 +1,4 @@
-"""Penalty spring-damper contact with regularised Coulomb friction, vectorised over points.
+"""Penalty spring-damper contact with regularised Coulomb friction.
 
 A contact point is a sphere (centre P_i, radius r_i). Against a surface with outward normal n and
 penetration delta > 0: F_n = max(0, k delta - c v_n) along n (damping only pushes, never pulls),
@@ -6,15 +6,20 @@ F_t = -mu F_n v_t / sqrt(|v_t|^2 + v_s^2) (Coulomb, smoothed below the slip velo
 with F_n so the stick-phase slope mu F_n / v_s stays below ``friction_damping_max`` and the explicit
 1 kHz step stays stable).
 Surfaces: half-spaces (floor, walls) and axis-aligned solid boxes (obstacles).
+
+The arithmetic is on Python floats (a handful of points and surfaces per step: numpy's per-call
+overhead would dominate); :meth:`SurfaceSet.forces` takes and fills (N, 3) arrays, the world's
+per-step path calls :meth:`SurfaceSet.point_force` / :func:`box_normal_depth` on the few points its
+broad phase leaves.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sim_backend.world_config import ContactConfig, ObstacleConfig, PlaneConfig
-
-_any = np.logical_or.reduce
 
 
 class SurfaceSet:
@@ -34,70 +39,77 @@ class SurfaceSet:
         self.box_h = np.array([o.half_extents for o in obstacles], float).reshape(-1, 3)
         self.n_planes = len(planes)
         self.surface_force = np.zeros((len(self.names), 3))  # force ON the vehicle per surface [N], W
-        self._planes = [(*nv, o) for nv, o in zip(self.n.tolist(), self.offset.tolist(), strict=True)]
-        self._boxes = [(*c, *h) for c, h in zip(self.box_c.tolist(), self.box_h.tolist(), strict=True)]
+        self.planes = [(*nv, o) for nv, o in zip(self.n.tolist(), self.offset.tolist(), strict=True)]
+        self.boxes = [(*c, *h) for c, h in zip(self.box_c.tolist(), self.box_h.tolist(), strict=True)]
+        self._k, self._d, self._mu = float(contact.stiffness), float(contact.damping), float(contact.friction)
+        self._vs, self._fd_max = float(contact.slip_velocity), float(contact.friction_damping_max)
 
     def near(self, p: np.ndarray, radius: float) -> bool:
-        """Broad phase: could anything within ``radius`` of p touch a surface? (scalar arithmetic:
-        a handful of planes and boxes per world, checked every physics step)"""
+        """Broad phase: could anything within ``radius`` of p touch a surface?"""
         px, py, pz = p.tolist()
-        for nx, ny, nz, off in self._planes:
+        for nx, ny, nz, off in self.planes:
             if nx * px + ny * py + nz * pz - off < radius:
                 return True
-        for cx, cy, cz, hx, hy, hz in self._boxes:
+        for cx, cy, cz, hx, hy, hz in self.boxes:
             if abs(px - cx) < hx + radius and abs(py - cy) < hy + radius and abs(pz - cz) < hz + radius:
                 return True
         return False
 
     def forces(self, P: np.ndarray, V: np.ndarray, radii: np.ndarray, F: np.ndarray) -> bool:
-        """Contact forces on points P (N,3) moving at V (N,3) into F (N,3), world frame. Any contact?"""
+        """Contact forces on points P (N,3) moving at V (N,3) into F (N,3), world frame. Any contact?
+        (``surface_force`` gets the per-surface sums.) Every point against every surface: the
+        reference the world's broad phase is checked against."""
         F[:] = 0.0
         self.surface_force[:] = 0.0
         hit = False
-        if self.n_planes:
-            gap = P @ self.n.T - self.offset - radii[:, None]  # (N, S)
-            if _any(gap < 0.0, axis=None):
-                for i, s in zip(*np.nonzero(gap < 0.0), strict=True):
-                    f = self._point_force(-gap[i, s], self.n[s], V[i])
-                    F[i] += f
-                    self.surface_force[s] += f
-                hit = True
-        if len(self.box_c):
-            Q = P[:, None, :] - self.box_c[None, :, :]  # (N, M, 3)
-            outside = np.abs(Q) - self.box_h[None] - radii[:, None, None]
-            near = (outside < 0.0).all(axis=2)
-            if near.any():
-                for i, b in zip(*np.nonzero(near), strict=True):
-                    normal, depth = _box_normal_depth(Q[i, b], self.box_h[b], radii[i])
-                    if depth > 0.0:
-                        f = self._point_force(depth, normal, V[i])
+        Vl = V.tolist()
+        for i, ((x, y, z), r) in enumerate(zip(P.tolist(), radii.tolist(), strict=True)):
+            for s, (nx, ny, nz, off) in enumerate(self.planes):
+                gap = nx * x + ny * y + nz * z - off - r
+                if gap < 0.0:
+                    hit = True
+                    f = self.point_force(-gap, nx, ny, nz, *Vl[i])
+                    if f is not None:
                         F[i] += f
-                        self.surface_force[self.n_planes + b] += f
+                        self.surface_force[s] += f
+            for b, (cx, cy, cz, hx, hy, hz) in enumerate(self.boxes):
+                qx, qy, qz = x - cx, y - cy, z - cz
+                if abs(qx) - hx - r < 0.0 and abs(qy) - hy - r < 0.0 and abs(qz) - hz - r < 0.0:
+                    nx, ny, nz, depth = box_normal_depth(qx, qy, qz, hx, hy, hz, r)
+                    if depth > 0.0:
                         hit = True
+                        f = self.point_force(depth, nx, ny, nz, *Vl[i])
+                        if f is not None:
+                            F[i] += f
+                            self.surface_force[self.n_planes + b] += f
         return hit
 
-    def _point_force(self, depth: float, normal: np.ndarray, v: np.ndarray) -> np.ndarray:
-        c = self.c
-        vn = float(normal @ v)
-        fn = c.stiffness * depth - c.damping * vn
+    def point_force(self, depth: float, nx: float, ny: float, nz: float, vx: float, vy: float,
+                    vz: float) -> tuple[float, float, float] | None:
+        """Force on a sphere penetrating ``depth`` along the outward normal n at velocity v (W);
+        None when the damped normal force would pull (no force)."""
+        vn = nx * vx + ny * vy + nz * vz
+        fn = self._k * depth - self._d * vn
         if fn <= 0.0:
-            return np.zeros(3)
-        vt = v - vn * normal
-        mu_fn = c.friction * fn
-        v_s = max(c.slip_velocity, mu_fn / c.friction_damping_max)  # keep the stick slope stable
-        slip = np.sqrt(vt @ vt + v_s * v_s)
-        return fn * normal - (mu_fn / slip) * vt
+            return None
+        tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
+        mu_fn = self._mu * fn
+        v_s = max(self._vs, mu_fn / self._fd_max)  # keep the stick slope stable
+        s = mu_fn / math.sqrt(tx * tx + ty * ty + tz * tz + v_s * v_s)
+        return fn * nx - s * tx, fn * ny - s * ty, fn * nz - s * tz
 
 
-def _box_normal_depth(q: np.ndarray, h: np.ndarray, r: float) -> tuple[np.ndarray, float]:
+def box_normal_depth(qx: float, qy: float, qz: float, hx: float, hy: float, hz: float,
+                     r: float) -> tuple[float, float, float, float]:
     """Outward normal and penetration of a sphere (centre q relative to the box centre, radius r)."""
-    closest = np.clip(q, -h, h)
-    diff = q - closest
-    dist = float(np.sqrt(diff @ diff))
+    dx = qx - min(max(qx, -hx), hx)  # q - clip(q, -h, h)
+    dy = qy - min(max(qy, -hy), hy)
+    dz = qz - min(max(qz, -hz), hz)
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist > 1e-12:
-        return diff / dist, r - dist
-    inside = h - np.abs(q)  # centre inside: push out through the nearest face
-    k = int(np.argmin(inside))
-    normal = np.zeros(3)
-    normal[k] = 1.0 if q[k] >= 0.0 else -1.0
-    return normal, r + float(inside[k])
+        return dx / dist, dy / dist, dz / dist, r - dist
+    inside = (hx - abs(qx), hy - abs(qy), hz - abs(qz))  # centre inside: push out through the nearest face
+    k = inside.index(min(inside))
+    normal = [0.0, 0.0, 0.0]
+    normal[k] = 1.0 if (qx, qy, qz)[k] >= 0.0 else -1.0
+    return normal[0], normal[1], normal[2], r + inside[k]

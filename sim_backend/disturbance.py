@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sim_backend.world_config import GustConfig, PullConfig
@@ -15,6 +17,8 @@ class ManualPull:
         d = np.asarray(c.direction_world, float)
         self.direction = d / np.linalg.norm(d)
         self.point_body = np.asarray(c.point_body, float)
+        self.direction_list = tuple(self.direction.tolist())  # the same, as floats (per-step arithmetic)
+        self.point_list = tuple(self.point_body.tolist())
 
     def magnitude(self, t: float) -> float:
         c = self.c
@@ -68,7 +72,7 @@ class Gusts:
         for t0, dur, peak in self.active:
             x = (t - t0) / dur
             if x < 1.0:
-                self._f += 0.5 * (1.0 - np.cos(2.0 * np.pi * x)) * peak
+                self._f += 0.5 * (1.0 - math.cos(2.0 * math.pi * x)) * peak
                 keep.append((t0, dur, peak))
         self.active = keep
         return self._f

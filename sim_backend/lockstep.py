@@ -33,6 +33,28 @@ def _copy(v: Any) -> Any:
     return v.copy() if isinstance(v, np.ndarray) else v
 
 
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _asdict(obj: Any) -> Any:
+    """``dataclasses.asdict`` (nested dataclasses and dicts -> dicts) without its deep copies of the
+    leaves: for records that are already fresh copies (``VehicleSim.truth()``)."""
+    t = type(obj)
+    if t is dict:
+        return {k: _asdict(v) for k, v in obj.items()}
+    if not hasattr(t, "__dataclass_fields__") or isinstance(obj, type):
+        return obj
+    names = _FIELDS.get(t)
+    if names is None:
+        names = _FIELDS[t] = tuple(f.name for f in dataclasses.fields(obj))
+    out = {}
+    for n in names:
+        v = getattr(obj, n)
+        vt = type(v)
+        out[n] = _asdict(v) if vt is dict or hasattr(vt, "__dataclass_fields__") else v
+    return out
+
+
 class SignalLog:
     """Signals by channel as lists of (t [s], dict); ``array(channel, key)`` stacks one field."""
 
@@ -78,7 +100,7 @@ class Lockstep:
             self.aerial.step()
             if self.record_truth:
                 tr = self.sim.truth()
-                self.log("sim/truth", dataclasses.asdict(tr) if dataclasses.is_dataclass(tr) else dict(tr), t_ns)
+                self.log("sim/truth", _asdict(tr) if dataclasses.is_dataclass(tr) else dict(tr), t_ns)
         self.arm.step()
         self.sim.step()
         self.k += 1

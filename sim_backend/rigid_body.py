@@ -23,6 +23,15 @@ def free_flyer_model(mass: float, inertia: np.ndarray, com_body: np.ndarray) -> 
     return model
 
 
+def rotation_tuple(x: float, y: float, z: float, w: float) -> tuple[float, ...]:
+    """Row-major rotation matrix of the unit quaternion (x, y, z, w)."""
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    )
+
+
 class RigidBody:
     """Free-flyer state (q: xyz + quaternion xyzw, v: local twist) with preallocated buffers."""
 
@@ -55,18 +64,13 @@ class RigidBody:
 
     @property
     def R_world_body(self) -> np.ndarray:
-        """Attitude (a cached buffer, refreshed on every state change: copy it to keep it)."""
+        """Attitude (a cached buffer, refreshed from q after a state change: copy it to keep it)."""
         if not self._R_valid:
             self._update_R()
         return self._R
 
     def _update_R(self) -> None:
-        x, y, z, w = self.q[3:].tolist()
-        self._R_flat[:] = (
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-        )
+        self._R_flat[:] = rotation_tuple(*self.q[3:].tolist())
         self._R_valid = True
 
     def v_world(self) -> np.ndarray:
@@ -96,13 +100,13 @@ class RigidBody:
             self._tau[:] = wrench_body
             wrench_body = self._tau
         a = pin.aba(self.model, self.data, self.q, self.v, wrench_body)  # a fresh array
-        self.a[:] = a
-        a *= dt
-        self.v += a
+        self.a = a
         vdt = self._vdt
+        np.multiply(a, dt, out=vdt)
+        self.v += vdt
         np.multiply(self.v, dt, out=vdt)
         self.q[:] = pin.integrate(self.model, self.q, vdt)
-        self._update_R()
+        self._R_valid = False  # R is refreshed from q when next read
 
     def energy(self) -> float:
         """Kinetic energy (no potential) [J]."""

@@ -16,8 +16,6 @@ import numpy as np
 
 from aerial_station.vehicle import VehicleParams
 
-_any = np.logical_or.reduce
-
 
 @dataclass
 class ClipStats:
@@ -32,92 +30,84 @@ class ClipStats:
 
 
 class ActuatorBank:
-    """n_r rotors + n_r tilt servos, stepped at the physics rate."""
+    """n_r rotors + n_r tilt servos, stepped at the physics rate.
+
+    ``thrust`` / ``tilt`` (and the setpoints) are the two rows of one (2, n_r) array each, so a physics
+    step is a handful of whole-array operations; setpoints are checked on Python floats (200 Hz)."""
 
     def __init__(self, params: VehicleParams):
         n = params.n_rotors
         self.n = n
-        self.T_min = params.T_min
-        self.T_max = params.T_max
+        self.T_min = float(params.T_min)
+        self.T_max = float(params.T_max)
         self.tau_rotor = params.rotor_time_constant
         self.tau_tilt = params.tilt_time_constant
         self.rate_max = params.tilt_rate_max
-        self.thrust = np.zeros(n)  # rotor thrust state [N]
-        self.tilt = np.zeros(n)  # servo angle state [rad]
-        self.thrust_sp = np.zeros(n)  # clipped, finite setpoints
-        self.tilt_sp = np.zeros(n)
-        self._buf = np.zeros(n)
-        self._mask = np.zeros(n, dtype=bool)
+        self._x = np.zeros((2, n))  # [thrust; tilt] states
+        self._sp = np.zeros((2, n))  # [thrust; tilt] clipped, finite setpoints
+        self.thrust, self.tilt = self._x  # rotor thrust state [N], servo angle state [rad] (row views)
+        self.thrust_sp, self.tilt_sp = self._sp
+        self._d = np.zeros((2, n))  # step increments (scratch)
+        self._d_tilt = self._d[1]
         self._dt = math.nan  # dt the step constants below were computed for
-        self._a_T = self._a_s = self._lim = self._neg_lim = 0.0
+        self._alpha = np.zeros((2, 1))  # [a_T; a_s] first-order gains for that dt
+        self._lim = self._neg_lim = 0.0
         self.stats = ClipStats(last_clipped_mask=(False,) * n)
 
     def reset(self, thrust: np.ndarray, tilt: np.ndarray) -> None:
         """Set states and setpoints (e.g. to a hover trim) without counting anything."""
         self.thrust_sp[:] = np.clip(thrust, self.T_min, self.T_max)
         self.tilt_sp[:] = tilt
-        self.thrust[:] = self.thrust_sp
-        self.tilt[:] = self.tilt_sp
+        self._x[:] = self._sp
 
     def write_setpoint(self, thrust: np.ndarray, tilt: np.ndarray) -> None:
         """Accept setpoints: non-finite elements rejected, thrust clipped, both reported in ``stats``."""
         s = self.stats
         s.commands += 1
+        n = self.n
         try:
-            thrust = np.asarray(thrust, dtype=float).reshape(self.n)
-            tilt = np.asarray(tilt, dtype=float).reshape(self.n)
+            Tl = _floats(thrust, n)
+            al = _floats(tilt, n)
         except (TypeError, ValueError):  # wrong shape / not numbers: reject the whole command
-            thrust = np.full(self.n, np.nan)
-            tilt = np.full(self.n, np.nan)
-        buf, mask = self._buf, self._mask
-        # the usual case, all finite, checked on floats; otherwise element-wise masks
-        if all(map(math.isfinite, thrust.tolist())) and all(map(math.isfinite, tilt.tolist())):
+            Tl = al = [math.nan] * n
+        fin = math.isfinite
+        if all(map(fin, Tl)) and all(map(fin, al)):  # the usual case
             s.last_nonfinite = False
-            fin_T = fin_a = None
-            buf[:] = thrust
-        else:
-            fin_T = np.isfinite(thrust)
-            fin_a = np.isfinite(tilt)
-            s.last_nonfinite = not (fin_T.all() and fin_a.all())
-            if s.last_nonfinite:
-                s.nonfinite += 1
-            np.copyto(buf, thrust, where=fin_T)
-            np.copyto(buf, self.thrust_sp, where=~fin_T)
-        np.less(buf, self.T_min, out=mask)
-        mask |= buf > self.T_max
-        s.last_thrust_clipped = bool(_any(mask))
+        else:  # a non-finite element keeps that actuator's last finite setpoint
+            s.last_nonfinite = True
+            s.nonfinite += 1
+            Tl = [x if fin(x) else old for x, old in zip(Tl, self.thrust_sp.tolist(), strict=True)]
+            al = [x if fin(x) else old for x, old in zip(al, self.tilt_sp.tolist(), strict=True)]
+        lo, hi = self.T_min, self.T_max
+        mask = tuple([x < lo or x > hi for x in Tl])
+        s.last_thrust_clipped = True in mask
         if s.last_thrust_clipped:
             s.thrust_clipped += 1
-        s.last_clipped_mask = tuple(mask.tolist())
-        np.maximum(buf, self.T_min, out=self.thrust_sp)  # = np.clip(buf, T_min, T_max)
-        np.minimum(self.thrust_sp, self.T_max, out=self.thrust_sp)
-        # continuous servos: an angle is kept as given (finite), wrapped into (-pi, pi]
-        if fin_a is None:
-            buf[:] = tilt
-        else:
-            np.copyto(buf, tilt, where=fin_a)
-            np.copyto(buf, self.tilt_sp, where=~fin_a)
-        self.tilt_sp[:] = self._nearest_branch(buf)
-
-    def _nearest_branch(self, angle: np.ndarray) -> np.ndarray:
-        """The angle equivalent to ``angle`` (mod 2 pi) closest to the servo angle (continuous servo)."""
-        d = angle - self.tilt
-        return self.tilt + np.arctan2(np.sin(d), np.cos(d))
+        s.last_clipped_mask = mask
+        self.thrust_sp[:] = [min(max(x, lo), hi) for x in Tl]  # = np.clip(thrust, T_min, T_max)
+        # continuous servos: an angle is kept as given (finite), wrapped into (-pi, pi] about the servo
+        # angle: the equivalent angle (mod 2 pi) closest to it
+        sin, cos, atan2 = math.sin, math.cos, math.atan2
+        self.tilt_sp[:] = [x + atan2(sin(d := a - x), cos(d)) for a, x in zip(al, self.tilt.tolist(), strict=True)]
 
     def step(self, dt: float) -> None:
         """Advance the rotor lags and the servo responses by dt (exact first-order discretisation)."""
         if dt != self._dt:  # the discretisation constants depend on dt only: computed once per dt
             self._dt = dt
-            self._a_T = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
-            self._a_s = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
+            self._alpha[0, 0] = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
+            self._alpha[1, 0] = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
             self._lim = self.rate_max * dt
             self._neg_lim = -self._lim
-        buf = self._buf
-        np.subtract(self.thrust_sp, self.thrust, out=buf)
-        buf *= self._a_T
-        self.thrust += buf  # stays within the clipped setpoints' hull
-        np.subtract(self.tilt_sp, self.tilt, out=buf)
-        buf *= self._a_s
-        np.minimum(buf, self._lim, out=buf)
-        np.maximum(buf, self._neg_lim, out=buf)
-        self.tilt += buf
+        d, dt_ = self._d, self._d_tilt
+        np.subtract(self._sp, self._x, out=d)
+        d *= self._alpha  # thrust stays within the clipped setpoints' hull
+        np.minimum(dt_, self._lim, out=dt_)  # servo rate limit
+        np.maximum(dt_, self._neg_lim, out=dt_)
+        self._x += d
+
+
+def _floats(x: np.ndarray, n: int) -> list[float]:
+    """x as a list of n floats (raises TypeError / ValueError if it is not n numbers)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
+        return x.tolist()
+    return np.asarray(x, dtype=float).reshape(n).tolist()

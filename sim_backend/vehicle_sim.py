@@ -74,10 +74,20 @@ class VehicleSim:
         self.world = world
         self._payload_version = 0
         self.w_act = np.zeros(6)
-        self.w_ext = np.zeros(6)
+        # the world's wrench buffer (refreshed by World.update every step)
+        self.w_ext = world.wrench_body if world is not None else np.zeros(6)
         self._w = np.zeros(6)
-        self._thrust_real = np.zeros(self.params.n_rotors)
-        self._v_w = np.zeros(3)  # v in W (scratch)
+        n = self.params.n_rotors
+        self._thrust_real = np.zeros(n)  # produced thrust (scratch; truth() recomputes it)
+        self._tf = 0.0  # thrust factor of the latest step (0 before the first: no thrust produced yet)
+        # allocation w = B [T_1 cos, T_1 sin, ...] (Allocation.rotors_to_wrench) with the columns of B
+        # grouped as [cos columns | sin columns], so that [T cos; T sin] is one (2, n) product
+        self._B2 = np.ascontiguousarray(np.concatenate([self.alloc.B[:, 0::2], self.alloc.B[:, 1::2]], axis=1))
+        self._cs = np.zeros((2, n))  # [cos(tilt); sin(tilt)]
+        self._cos, self._sin = self._cs
+        self._planar = np.zeros((2, n))  # [T cos(tilt); T sin(tilt)]
+        self._planar_flat = self._planar.reshape(2 * n)  # a view
+        self._thrust_factor = c.mismatch.thrust_factor
         self._holding = False
         self._hold_p = np.zeros(3)
         self._hold_R = np.eye(3)
@@ -91,8 +101,7 @@ class VehicleSim:
         if c.start_hovering:
             T, tilt = self.hover_estimate(R0)
             self.actuators.reset(T, tilt)
-        self.sensors.push(0.0, self.body.p_world, self.body.v_world(), self.body.R_world_body,
-                          self.body.omega_body)
+        self.sensors.push_body(0.0, self.body.q, self.body.v)
 
     @classmethod
     def from_scenario(cls, path: str | Path, vehicle: VehicleParams | None = None,
@@ -114,24 +123,34 @@ class VehicleSim:
         if self._holding:
             self._hold_update()
         a.step(dt)
-        np.multiply(a.thrust, self.config.mismatch.thrust_factor(t), out=self._thrust_real)
-        w_act, w = self.w_act, self._w
-        w_act[:] = self.alloc.rotors_to_wrench(self._thrust_real, a.tilt)
+        # produced thrust, then the allocation B [T cos(theta); T sin(theta)] into preallocated buffers
+        tf = self._tf = self._thrust_factor(t)
+        if tf == 1.0:  # x * 1.0 == x: no product needed
+            thrust = a.thrust
+        else:
+            thrust = self._thrust_real
+            np.multiply(a.thrust, tf, out=thrust)
+        np.cos(a.tilt, out=self._cos)
+        np.sin(a.tilt, out=self._sin)
+        np.multiply(self._cs, thrust, out=self._planar)
+        w_act = self.w_act
+        np.matmul(self._B2, self._planar_flat, out=w_act)
         world = self.world
         if world is not None:
-            R = b.R_world_body
             v = b.v
-            np.matmul(R, v[:3], out=self._v_w)  # = R @ v (same kernel as before)
-            self.w_ext[:] = world.update(t, dt, b.q[:3], R, self._v_w, v[3:])
-            np.add(w_act, self.w_ext, out=w)
+            world.update(t, dt, b.q[:3], b.R_world_body, None, v[3:], v_body=v[:3])  # fills w_ext
             if world.payload_version != self._payload_version:
                 self._apply_payload()
+            if world.wrench_nonzero:
+                w = self._w
+                np.add(w_act, self.w_ext, out=w)
+            else:
+                w = w_act
         else:
-            w[:] = w_act
+            w = w_act
         b.step(dt, w)
         self.k += 1
-        np.matmul(b.R_world_body, b.v[:3], out=self._v_w)  # = b.v_world()
-        self.sensors.push(self.k * dt, b.q[:3], self._v_w, b.R_world_body, b.v[3:])
+        self.sensors.push_body(self.k * dt, b.q, b.v)
 
     def advance_to(self, t: float) -> int:
         """Step until the sim time reaches t (to the nearest step); returns the number of steps."""
@@ -233,7 +252,7 @@ class VehicleSim:
         s = a.stats
         return SimTruth(
             t=self.t, p_world=b.p_world.copy(), v_world=b.v_world(), R_world_body=b.R_world_body.copy(),
-            omega_body=b.omega_body.copy(), thrust=self._thrust_real.copy(), thrust_state=a.thrust.copy(),
+            omega_body=b.omega_body.copy(), thrust=a.thrust * self._tf, thrust_state=a.thrust.copy(),
             tilt=a.tilt.copy(), wrench_actuators_body=self.w_act.copy(), wrench_ext_body=self.w_ext.copy(),
             mass=b.mass, thrust_factor=self.config.mismatch.thrust_factor(self.t), holding=self._holding,
             fault=self._fault, clip=ClipStats(**vars(s)),
