@@ -60,15 +60,19 @@ class Cart:
 
 
 class Plug:
-    """A plug held rigidly by its socket until the pull exceeds ``break_force``; then carried."""
+    """A plug held rigidly by its socket until the pull out of it (the hook's force on the plug along
+    ``pull_axis_world``) exceeds ``break_force``; then carried. Pushes and side loads are taken by the
+    socket."""
 
     def __init__(self, c: PlugConfig, hook: HookConfig):
         self.c = c
         self.hook = hook
         self.handle = np.asarray(c.handle_world, float).copy()
+        axis = np.asarray(c.pull_axis_world, float)
+        self.axis = axis / np.linalg.norm(axis)
         self.detached = False
         self.t_detach = float("nan")
-        self.peak_force = 0.0  # largest pull seen while seated [N]
+        self.peak_force = 0.0  # largest pull out of the socket seen while seated [N]
 
     def handle_world(self) -> np.ndarray:
         return self.handle
@@ -78,7 +82,7 @@ class Plug:
             self.handle[:] = tip
             return -self.c.mass * G * E3
         f_tip = -self.hook.stiffness * (tip - self.handle) - self.hook.damping * v_tip
-        pull = float(np.linalg.norm(f_tip))
+        pull = -float(np.dot(f_tip, self.axis))  # the plug feels -f_tip; its component out of the socket
         self.peak_force = max(self.peak_force, pull)
         if pull > self.c.break_force:
             self.detached = True

@@ -7,6 +7,7 @@ body. Absent tables mean "no such thing in this world".
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,11 +68,19 @@ class CartConfig:
 
 @dataclass(frozen=True)
 class PlugConfig:
-    """A plug held in its socket; breaks away when the hook pulls harder than ``break_force``."""
+    """A plug held in its socket; breaks away when the hook pulls it out (along ``pull_axis_world``)
+    harder than ``break_force``. The socket takes pushes and side loads rigidly."""
 
     handle_world: Vec3 = field(default=(1.5, 0.0, 1.0), metadata=doc("plug handle position in W [m]"))
     break_force: float = field(default=8.0, metadata=doc("socket holding force threshold [N]"))
+    pull_axis_world: Vec3 = field(
+        default=(-1.0, 0.0, 0.0), metadata=doc("direction out of the socket in W (normalised on load)")
+    )
     mass: float = field(default=0.1, metadata=doc("plug mass, carried after break-away [kg]"))
+
+    def __post_init__(self) -> None:
+        if not (self.break_force > 0 and self.mass >= 0 and math.hypot(*self.pull_axis_world) > 0):
+            raise ValueError("plug: need break_force > 0, mass >= 0 and a non-zero pull_axis_world")
 
 
 @dataclass(frozen=True)

@@ -47,10 +47,6 @@ FINDINGS = """## Findings: choices that differ from the paper, and what is not r
   hover average unscaled (`dob.gain = 1`). In the short (18 s) run its drift keeps the free handle inside
   the master's 1 cm deadband, so only the wrench drifts; the full (60 s) run shows Fig. 4a's loop: the
   drifting feedback pushes the handle out of the deadband and the commands move the AM away.
-* **Plug.** `sim_backend.objects.Plug` unseats on |hook force| > break_force in any direction, so with
-  the stiff 2000 N/m hook a 3 mm approach overshoot after the capture pushes the plug out; the plug
-  scenario uses a 400 N/m strap hook (own world file). Suggested fix (sim): count only the pull out of
-  the socket.
 * **Yaw feedback is weak.** The attitude part of the feedback is K1 J dOmega / T_h ~ 0.01 N m at 8 deg of
   yaw error (x5 gains): its direction agrees (cos ~ 1) but it is far below the master's rotational
   deadband (0.05 rad x 1 N m/rad), so the handle does not visibly rotate.

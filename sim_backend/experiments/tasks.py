@@ -140,8 +140,8 @@ SPECS = {
         metrics=cart_metrics, figures=cart_figures, notes=_NOTE),
     "plug_pull": ExperimentSpec(
         name="plug_pull", title="hook the plug and pull it out of the wall socket", paper="V.D, Fig. 8b",
-        world="plug_pull_compliant_hook", operator="plug_pull", metrics=plug_metrics, figures=plug_figures,
-        notes=_NOTE + " World: the plug_pull world with a compliant 400 N/m strap hook (see its header)."),
+        world="plug_pull", operator="plug_pull", metrics=plug_metrics, figures=plug_figures,
+        notes=_NOTE),
     "push_and_slide": ExperimentSpec(
         name="push_and_slide", title="push the tool against the wall and slide along it", paper="V.D, Fig. 8c",
         world="push_and_slide", operator="push_and_slide", operator_short="push_and_slide_short",

@@ -49,6 +49,25 @@ def test_plug_breaks_away_at_its_threshold():
     assert w[:3] == pytest.approx([0.0, 0.0, -0.1 * 9.81])
 
 
+def test_plug_socket_holds_pushes_and_side_loads_and_breaks_on_the_axial_pull():
+    hook = HookConfig(stiffness=2000.0, damping=0.0, max_force=100.0)
+    plug = PlugConfig(handle_world=(1.4, 0.0, 1.0), break_force=6.0, pull_axis_world=(-2.0, 0.0, 0.0))
+    for step, breaks in (((0.01, 0.0, 0.0), False),  # 20 N push into the socket
+                         ((0.0, 0.01, 0.0), False),  # 20 N side load
+                         ((-0.002, 0.006, 0.0), False),  # 4 N out of the socket (12 N sideways)
+                         ((-0.004, 0.006, 0.0), True)):  # 8 N out of the socket
+        world = World(WorldConfig(hook=hook, plug=plug), VEH)
+        tip_start = np.array([1.0, 0.0, 1.0])  # B1 at the identity: the tip (0.4 m ahead) is on the handle
+        world.update(0.0, 1e-3, tip_start, I3, Z3, Z3)
+        assert world.state().hooked == "plug"
+        world.update(1e-3, 1e-3, tip_start + np.array(step), I3, Z3, Z3)
+        st = world.state()
+        assert st.plug_detached is breaks, step
+        if not breaks:
+            # the socket holds: the hook force is the full spring force, whatever its direction
+            assert np.linalg.norm(st.hook_force_world) == pytest.approx(2000.0 * np.linalg.norm(step))
+
+
 def test_cart_pull_force_equals_rolling_resistance_at_steady_speed():
     cart = CartConfig(mass=3.0, rolling_friction=0.08, viscous=1.0, handle_world=(1.4, 0.0, 1.0),
                       travel=(-3.0, 1.0))
