@@ -112,6 +112,21 @@ class World:
         vel: dict[int, tuple[float, float, float]] = {}  # world velocity per touching point
         vw = None  # world velocity of the B1 origin, when first needed
         point_force = self.surfaces.point_force
+
+        def touch(i: int, rx: float, ry: float, rz: float, depth: float, nx: float, ny: float, nz: float,
+                  surface: int) -> None:
+            """Contact force of point i (body offset r) at this depth along normal n: add it to the
+            point's and the surface's totals (point velocity computed once per step and point)."""
+            nonlocal vw
+            V = vel.get(i)
+            if V is None:
+                if vw is None:
+                    vw = _vworld(Rl, v, v_body)
+                V = vel[i] = _point_velocity(Rl, omega, rx, ry, rz, vw)
+            f = point_force(depth, nx, ny, nz, *V)
+            if f is not None:
+                _acc(pf, i, f)
+                _acc(sf, surface, f)
         for s, (nx, ny, nz, off) in enumerate(self._planes):
             d0 = nx * px + ny * py + nz * pz - off  # height of the B1 origin above the plane
             if d0 >= self._reach_max:
@@ -127,15 +142,7 @@ class World:
                 gap = d0 + (mx * rx + my * ry + mz * rz) - rad
                 if gap < 0.0:
                     hit = True
-                    V = vel.get(i)
-                    if V is None:
-                        if vw is None:
-                            vw = _vworld(Rl, v, v_body)
-                        V = vel[i] = _point_velocity(Rl, omega, rx, ry, rz, vw)
-                    f = point_force(-gap, nx, ny, nz, *V)
-                    if f is not None:
-                        _acc(pf, i, f)
-                        _acc(sf, s, f)
+                    touch(i, rx, ry, rz, -gap, nx, ny, nz, s)
         for b, (cx, cy, cz, hx, hy, hz) in enumerate(self._boxes):
             ex, ey, ez = abs(px - cx), abs(py - cy), abs(pz - cz)
             for i, (rx, ry, rz, rad, reach) in enumerate(pts):
@@ -149,15 +156,7 @@ class World:
                     nx, ny, nz, depth = box_normal_depth(qx, qy, qz, hx, hy, hz, rad)
                     if depth > 0.0:
                         hit = True
-                        V = vel.get(i)
-                        if V is None:
-                            if vw is None:
-                                vw = _vworld(Rl, v, v_body)
-                            V = vel[i] = _point_velocity(Rl, omega, rx, ry, rz, vw)
-                        f = point_force(depth, nx, ny, nz, *V)
-                        if f is not None:
-                            _acc(pf, i, f)
-                            _acc(sf, self._n_planes + b, f)
+                        touch(i, rx, ry, rz, depth, nx, ny, nz, self._n_planes + b)
         st.in_contact = hit
         self._sf = sf
         self._tip = pf.get(0)  # contact only (the hook force is added to pf[0] as a new list below)
