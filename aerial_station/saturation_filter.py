@@ -56,7 +56,8 @@ class SaturationFilterParams:
     gamma_T: float = field(default=1.0, metadata=doc("thrust CBF barrier term gamma_T [N^4/s]"))
     h_floor: float = field(default=0.05, metadata=doc("floor on h_i = T_max^2 - ||T_i||^2 [N^2]"))
     T_margin: float = field(
-        default=0.3, metadata=doc("safety margin: the filter enforces ||T_i|| <= T_max - T_margin [N] (Sec. V.F)")
+        default=0.3,
+        metadata=doc("safety margin [N] (Sec. V.F): AerialCore passes T_max - T_margin to solve() as the threshold"),
     )
     W_s: Vec6 = field(
         default=(1.0, 1.0, 10.0, 1.0, 1.0, 1.0),
@@ -72,7 +73,7 @@ class SaturationFilterParams:
     def __post_init__(self) -> None:
         if self.h_floor <= 0 or self.T_c1 <= 0 or self.T_c2 <= 0 or min(self.W_s) <= 0:
             raise ValueError("h_floor, T_c1, T_c2 and W_s must be positive")
-        if self.alpha_T < 0 or self.gamma_T < 0 or self.T_margin < 0:
+        if self.alpha_T < 0 or self.gamma_T < 0 or not (math.isfinite(self.T_margin) and self.T_margin >= 0):
             raise ValueError("alpha_T, gamma_T and T_margin must be >= 0")
 
 
@@ -522,7 +523,9 @@ class SaturationFilter:
 
     @property
     def C_all(self) -> np.ndarray:
-        """Rows of the last QP (:attr:`SaturationResult.n_constraints` of them): C_all jerk <= d_all."""
+        """Rows of the last QP (:attr:`SaturationResult.n_constraints` of them): C_all jerk <= d_all. On the
+        fast path only after a solve that ran a QP (when jerk_nom was already safe no rows are built: call
+        :meth:`constraints` for this period's eq. (27) rows)."""
         self._flush()
         return self._C_all
 

@@ -40,6 +40,13 @@ class IKParams:
     tol_pos: float = field(default=2e-4, metadata=doc("convergence tolerance on position [m]"))
     tol_rot: float = field(default=2e-3, metadata=doc("convergence tolerance on rotation [rad]"))
 
+    def __post_init__(self) -> None:
+        if not (self.damping >= 0 and self.gain > 0 and self.max_step > 0 and self.posture_gain >= 0
+                and self.limit_margin >= 0 and self.limit_gain >= 0 and self.iters_per_step >= 1
+                and self.max_iters >= 1 and self.tol_pos > 0 and self.tol_rot > 0):
+            raise ValueError("IK: need damping, posture/limit gains and margin >= 0; gain, max_step, "
+                             "tolerances > 0; iteration counts >= 1")
+
 
 class DlsIK:
     """Damped-least-squares IK on an ArmModel (uses its own model data via ``update_kinematics``)."""
@@ -54,7 +61,7 @@ class DlsIK:
         self.lo_band = model.q_lower + m
         self.hi_band = model.q_upper - m
         self.q = self.q_comfort.copy()  # current solution [rad]
-        self.err = np.zeros(6)  # last pose error [m, rad]
+        self.err = np.zeros(6)  # pose error of the last pose_error() / solve() call [m, rad]
         self._err_p, self._err_r = self.err[:3], self.err[3:]  # views, made once
         # [J; lambda I] and [k e; lambda z] of the stacked least-squares form (see iterate)
         self._aug = dls_buffer(6, n, params.damping) if params.damping > 0.0 else None

@@ -74,7 +74,6 @@ class JointPD:
         self._neg_tau_max = -self.tau_max
         self._t = np.zeros(n)
         self._kp, self._kd, self._b, self._fc = (x.tolist() for x in (self.kp, self.kd, self.b, self.fc))
-        self._tau_max = self.tau_max.tolist()
 
     def compute(
         self,

@@ -168,7 +168,8 @@ _ZERO6 = (0.0,) * 6
 
 
 def _log_so3(R: np.ndarray) -> tuple[float, float, float]:
-    """teleop.lie.log_so3 (same formula and branches) in scalar arithmetic."""
+    """teleop.lie.log_so3 (same formula and branches) in scalar arithmetic (math.acos: the result can
+    differ from log_so3's in the last bit)."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
     cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
     theta = math.acos(cos_t)  # (numpy's arccos, as in log_so3, can differ in the last bit)

@@ -74,7 +74,8 @@ class PlugConfig:
     handle_world: Vec3 = field(default=(1.5, 0.0, 1.0), metadata=doc("plug handle position in W [m]"))
     break_force: float = field(default=8.0, metadata=doc("socket holding force threshold [N]"))
     pull_axis_world: Vec3 = field(
-        default=(-1.0, 0.0, 0.0), metadata=doc("direction out of the socket in W (normalised on load)")
+        default=(-1.0, 0.0, 0.0),
+        metadata=doc("direction out of the socket in W (normalised; default: a socket in a wall facing -x)"),
     )
     mass: float = field(default=0.1, metadata=doc("plug mass, carried after break-away [kg]"))
 
