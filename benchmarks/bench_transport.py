@@ -1,8 +1,13 @@
 """Command -> feedback round trip through our transport, side by side with a bare zenoh ping-pong of the
-same payload size and a raw UDP socket ping-pong (the floor). The echo side runs in a child process;
-all three are measured in the same run with the same client-side clock.
+same payload sizes and a raw UDP socket ping-pong (the floor). The echo side runs in a child process;
+all variants are measured in the same run with the same client-side clock, interleaved in blocks.
 
     python benchmarks/bench_transport.py [--quick] [--count N] [--out transport.json]
+
+Variants: ``udp`` (raw socket), ``zenoh`` (bare zenoh: plain bytes the size of our real command up and
+of our real feedback down, same QoS), ``msgpack`` (bare zenoh plus msgpack unpack/pack of the same two
+messages and nothing else: the serialisation floor, no validation, stamping or inbox) and ``ours``
+(Transport publisher with latency stamp, PingServer echo: strict decode, inbox accounting, tracker).
 
 Target: our RTT p50 within 1.2x of bare zenoh.
 """
@@ -18,17 +23,23 @@ import sys
 import threading
 import time
 
+import msgpack
 import numpy as np
 import zenoh
 
-from schemas import FeedbackWrench, TwistCommand, decode, encode
+from schemas import FeedbackWrench, Stamp, TwistCommand, decode, encode
 from teleop.inbox import Inbox
 from teleop.latency import LatencyTracker
 from teleop.ping import PingServer
 from teleop.transport import QOS_CONTROL, Keys, Transport, ZenohConfig, zenoh_config
 
 KEYS = Keys("bench")
-PAYLOAD = len(encode(TwistCommand()))  # bare zenoh and UDP send this many bytes
+# What ours really sends: stamps carry monotonic-clock nanoseconds (9-byte ints on the wire), not zeros.
+_T_NS = 10**13
+_CMD = encode(TwistCommand(engaged=True, xi_world=[0.1] * 6), Stamp.trusted(10**5, _T_NS, 10**5, _T_NS, _T_NS, 10**4))
+_FB = encode(FeedbackWrench(), Stamp.trusted(10**5, _T_NS, 10**5, _T_NS, _T_NS, 10**4))
+PAYLOAD = len(_CMD)  # bare zenoh and UDP send this many bytes up...
+PAYLOAD_DOWN = len(_FB)  # ... and bare zenoh this many back
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -64,9 +75,14 @@ def echo(kind: str, endpoint: str) -> None:
     with Transport(cfg, KEYS.vehicle_id, "bench-echo") as t:
         if kind == "ours":
             PingServer(t)
+        elif kind == "msgpack":
+            pub = _bare_put(t.session, KEYS.wrench)
+            reply = msgpack.unpackb(_FB)
+            t.subscribe(KEYS.twist, lambda s: (msgpack.unpackb(s.payload.to_bytes()), pub.put(msgpack.packb(reply))))
         else:
             pub = _bare_put(t.session, KEYS.wrench)
-            t.subscribe(KEYS.twist, lambda s: pub.put(s.payload))
+            reply_bytes = b"y" * PAYLOAD_DOWN
+            t.subscribe(KEYS.twist, lambda s: pub.put(reply_bytes))
         print("ready", flush=True)
         stop.wait()
 
@@ -128,6 +144,23 @@ class _Bare:
         self.session.close()
 
 
+class _Msgpack(_Bare):
+    """Bare zenoh plus msgpack of the real messages: what any msgpack-over-zenoh design must spend."""
+
+    def __init__(self, endpoint: str, n: int) -> None:
+        super().__init__(endpoint, n)
+        self.env = msgpack.unpackb(_CMD)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        msgpack.unpackb(sample.payload.to_bytes())
+        self.got.set()
+
+    def once(self) -> bool:
+        self.got.clear()
+        self.pub.put(msgpack.packb(self.env))
+        return self.got.wait(0.5)
+
+
 class _Udp:
     def __init__(self, port: str, n: int) -> None:
         self.addr = ("127.0.0.1", int(port))
@@ -150,7 +183,7 @@ class _Udp:
         self.s.close()
 
 
-VARIANTS = {"udp": _Udp, "zenoh": _Bare, "ours": _Ours}
+VARIANTS = {"udp": _Udp, "zenoh": _Bare, "msgpack": _Msgpack, "ours": _Ours}
 
 
 def _warm(client, deadline_s: float = 10.0) -> None:
@@ -198,7 +231,10 @@ def run(*, n: int, block: int = 25) -> dict:
                           **client.extra()}
     finally:
         for client in clients.values():
-            client.close()
+            try:
+                client.close()
+            except Exception:  # noqa: BLE001 - never leave echo children behind
+                pass
         for child in children:
             child.terminate()
             try:
@@ -207,8 +243,10 @@ def run(*, n: int, block: int = 25) -> dict:
                 child.kill()
                 child.wait()
     ratio = rows["ours"]["rtt_p50_us"] / rows["zenoh"]["rtt_p50_us"]
-    return {"payload_bytes": PAYLOAD, "count": n, "codec_twist_roundtrip_us": codec_us, "rows": rows,
-            "ours_over_zenoh_p50": ratio, "target_ratio": 1.2, "ok": ratio <= 1.2}
+    floor = rows["msgpack"]["rtt_p50_us"] / rows["zenoh"]["rtt_p50_us"]
+    return {"payload_bytes": PAYLOAD, "payload_down_bytes": PAYLOAD_DOWN, "count": n,
+            "codec_twist_roundtrip_us": codec_us, "rows": rows, "ours_over_zenoh_p50": ratio,
+            "msgpack_over_zenoh_p50": floor, "target_ratio": 1.2, "ok": ratio <= 1.2}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -223,15 +261,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     res = run(n=600 if args.quick else args.count)
     floor = res["rows"]["udp"]["rtt_p50_us"]
-    print(f"payload {res['payload_bytes']} B, {res['count']} round trips each (interleaved), loopback, "
-          "echo in a child process")
+    print(f"payload {res['payload_bytes']} B up, {res['payload_down_bytes']} B down, {res['count']} round trips "
+          "each (interleaved), loopback, echo in a child process")
     print(f"codec TwistCommand encode+decode: {res['codec_twist_roundtrip_us']:.2f} us")
     print(f"{'variant':8} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'lost':>5} {'x udp':>6} {'x zenoh':>8}")
     for name, r in res["rows"].items():
         print(f"{name:8} {r['rtt_p50_us']:8.1f} {r['rtt_p99_us']:8.1f} {r['rtt_max_us']:9.1f} {r['lost']:5d} "
               f"{r['rtt_p50_us'] / floor:6.2f} {r['rtt_p50_us'] / res['rows']['zenoh']['rtt_p50_us']:8.2f}")
     print(f"ours / bare zenoh p50 = {res['ours_over_zenoh_p50']:.3f} (target <= 1.2: "
-          f"{'OK' if res['ok'] else 'MISSED'})")
+          f"{'OK' if res['ok'] else 'MISSED'}); msgpack floor / bare zenoh = {res['msgpack_over_zenoh_p50']:.3f}")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(res, fh, indent=2)

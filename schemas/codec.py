@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 import msgpack
 
-from schemas.fields import I64_MAX, I64_MIN, FieldError
+from schemas.fields import FAST_GLOBALS, I64_MAX, I64_MIN, FieldError
 from schemas.messages import MESSAGE_TYPES, SCHEMA_MAJOR, SCHEMA_MINOR, Stamp, Telemetry, _check_extra
 
 DEFAULT_MAX_BYTES = 16384  # no message type is anywhere near this; per-type limits are tighter
@@ -47,16 +47,76 @@ def _reject_ext(code: int, data: bytes) -> Any:
     raise DecodeError(f"msgpack extension type {code} is not allowed")
 
 
+# --- generated per-type code ------------------------------------------------------------------------
+# The 200 Hz messages are decoded in the receive callback on the command->feedback path, where the
+# interpreter runs cold; a generic loop over field kinds costs several times the msgpack parse itself.
+# So each type gets a straight-line encoder and a straight-line *fast* decoder built from the same field
+# kinds. The fast decoder only ever accepts (returns a message) or declines (returns None): anything it
+# is not sure about -- ints where floats are due, a sum that overflows, extra fields from a newer minor,
+# any invalid value -- goes through the generic path below, which is the one that validates fully and
+# names the offending field. Wire bytes are identical to the generic encoder's.
+def _gen_encoder(cls: type) -> Any:
+    body = ", ".join(f"{n!r}: m.{n}" for n in _NAMES[cls])
+    src = (f"def encode_{cls.__name__}(m, st):\n"
+           f"    return _packb({{'type': {cls.TYPE!r}, 'ver': _VERSION, 'stamp': [st.seq, st.t_send_ns, "
+           f"st.echo_seq, st.echo_t_send_ns, st.echo_t_recv_ns, st.echo_hold_ns], 'body': {{{body}}}}})\n")
+    ns: dict[str, Any] = {"_packb": _packb, "_VERSION": _VERSION}
+    exec(compile(src, f"<schemas.codec encode {cls.__name__}>", "exec"), ns)  # noqa: S102 - our own source
+    return ns[f"encode_{cls.__name__}"]
+
+
+def _gen_fast_decoder(cls: type) -> Any:
+    """``fast_<cls>(body, stamp_array)``: the message, or None to send it down the generic path."""
+    kinds = [(f.name, f.metadata["kind"]) for f in dataclasses.fields(cls) if "kind" in f.metadata]
+    stamp_kinds = [f.metadata["kind"] for f in dataclasses.fields(Stamp)]
+    lines = [f"def fast_{cls.__name__}(body, st):", f"    if len(body) != {len(kinds)}:", "        return None",
+             "    try:"]
+    for i, (name, _) in enumerate(kinds):
+        lines.append(f"        v{i} = body[{name!r}]")
+    lines += ["    except KeyError:", "        return None",
+              f"    if not (type(st) is tuple and len(st) == {len(stamp_kinds)}):", "        return None",
+              f"    {', '.join(f's{i}' for i in range(len(stamp_kinds)))}, = st"]
+    tests = [f"({k.fast_src(f's{i}')[0]})" for i, k in enumerate(stamp_kinds)]
+    sets = []
+    for i, (_, kind) in enumerate(kinds):
+        test, value = kind.fast_src(f"v{i}")
+        tests.append(f"({test})")
+        sets.append(f"    _set_{i}(obj, {value})")
+    lines += [f"    if not ({' and '.join(tests)}):", "        return None",
+              "    stamp = _new(_Stamp)",
+              *(f"    _stamp_set_{i}(stamp, s{i})" for i in range(len(stamp_kinds))),
+              "    obj = _new(_cls)", *sets, "    _set_stamp(obj, stamp)", "    return obj"]
+    ns: dict[str, Any] = {**FAST_GLOBALS, "_new": object.__new__, "_cls": cls, "_Stamp": Stamp,
+                          "_set_stamp": cls.__dict__["stamp"].__set__}
+    for i, (name, _) in enumerate(kinds):
+        ns[f"_set_{i}"] = cls.__dict__[name].__set__
+    for i, f in enumerate(dataclasses.fields(Stamp)):
+        ns[f"_stamp_set_{i}"] = Stamp.__dict__[f.name].__set__  # slot descriptor: bypasses the frozen setattr
+    exec(compile("\n".join(lines) + "\n", f"<schemas.codec fast decode {cls.__name__}>", "exec"), ns)  # noqa: S102
+    return ns[f"fast_{cls.__name__}"]
+
+
+def _packer() -> Any:
+    """One shared C packer (saves building a Packer per call): its ``pack`` of plain dicts, lists, strings
+    and numbers runs entirely in C under the GIL, so concurrent callers cannot interleave. msgpack's
+    pure-Python fallback has no such guarantee: there, pack per call."""
+    if msgpack.Packer.__module__ == "msgpack._cmsgpack":
+        return msgpack.Packer(use_bin_type=True, autoreset=True).pack
+    return lambda obj: msgpack.packb(obj, use_bin_type=True)
+
+
+_packb = _packer()
+_unpackb = msgpack.unpackb
+_ENCODERS: dict[type, Any] = {cls: _gen_encoder(cls) for cls in MESSAGE_TYPES.values()}
+_FAST: dict[str, tuple[type, Any]] = {name: (cls, _gen_fast_decoder(cls)) for name, cls in MESSAGE_TYPES.items()}
+
+
 def encode(message: Any, stamp: Stamp | None = None) -> bytes:
     """Message -> bytes. ``stamp`` (if given) replaces the message's own stamp on the wire."""
-    cls = type(message)
-    names = _NAMES.get(cls)
-    if names is None:
-        raise TypeError(f"not a wire message: {cls.__name__}")
-    st = message.stamp if stamp is None else stamp
-    body = {n: getattr(message, n) for n in names}
-    envelope = {"type": cls.TYPE, "ver": _VERSION, "stamp": st.to_wire(), "body": body}
-    return msgpack.packb(envelope, use_bin_type=True)
+    enc = _ENCODERS.get(type(message))
+    if enc is None:
+        raise TypeError(f"not a wire message: {type(message).__name__}")
+    return enc(message, message.stamp if stamp is None else stamp)
 
 
 def _unpack(data: Any, limit: int) -> Any:
@@ -65,7 +125,8 @@ def _unpack(data: Any, limit: int) -> Any:
     if len(data) > limit:
         raise DecodeError(f"payload of {len(data)} bytes exceeds the limit of {limit}")
     try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=True, ext_hook=_reject_ext, timestamp=0)
+        # arrays come out as tuples: the vector fields' own type, so no copy is needed
+        return _unpackb(data, use_list=False, raw=False, strict_map_key=True, ext_hook=_reject_ext, timestamp=0)
     except DecodeError:
         raise
     except msgpack.ExtraData:
@@ -114,15 +175,30 @@ def _stamp_fields(values: list[Any]) -> list[Any]:
 def decode(data: bytes, *, max_bytes: int | None = None, expect: type[T] | None = None) -> T | Any:
     """Bytes -> message, or :class:`DecodeError`. ``expect``: the only acceptable message class."""
     try:
-        return _decode(data, max_bytes, expect)
+        env = _unpack(data, max_bytes or DEFAULT_MAX_BYTES)
+        if type(env) is dict and len(env) == 4:  # fast path: a well-formed, valid message (see above)
+            fast = env.get("type")
+            fast = _FAST.get(fast) if type(fast) is str else None
+            ver = env.get("ver")
+            if (fast is not None and (expect is None or fast[0] is expect)
+                    and (max_bytes is not None or len(data) <= fast[0].MAX_BYTES)
+                    and type(ver) is tuple and len(ver) == 2 and type(ver[0]) is int and ver[0] == SCHEMA_MAJOR
+                    and type(ver[1]) is int and type(body := env.get("body")) is dict and "stamp" in env):
+                cls, fast_decode = fast
+                msg = fast_decode(body, env["stamp"])
+                if msg is not None:
+                    if cls is Telemetry:
+                        _telemetry_extra(msg)
+                    return msg
+        return _decode(env, data, max_bytes, expect)
     except DecodeError:
         raise
     except Exception as exc:  # defensive: nothing but DecodeError may escape
         raise DecodeError(f"invalid message ({type(exc).__name__}: {exc})") from None
 
 
-def _decode(data: Any, max_bytes: int | None, expect: type | None) -> Any:
-    env = _unpack(data, max_bytes or DEFAULT_MAX_BYTES)
+def _decode(env: Any, data: Any, max_bytes: int | None, expect: type | None) -> Any:
+    """The generic, fully validating path over the unpacked envelope (names the offending part)."""
     if type(env) is not dict or env.keys() != _ENVELOPE_KEYS:
         raise DecodeError("not a message envelope (want a map with keys type, ver, stamp, body)")
     cls = MESSAGE_TYPES.get(env["type"]) if type(env["type"]) is str else None
@@ -133,12 +209,12 @@ def _decode(data: Any, max_bytes: int | None, expect: type | None) -> Any:
     if max_bytes is None and len(data) > cls.MAX_BYTES:
         raise DecodeError(f"{cls.__name__} of {len(data)} bytes exceeds its limit of {cls.MAX_BYTES}")
     ver = env["ver"]
-    if type(ver) is not list or len(ver) != 2 or type(ver[0]) is not int or type(ver[1]) is not int:
+    if type(ver) is not tuple or len(ver) != 2 or type(ver[0]) is not int or type(ver[1]) is not int:
         raise DecodeError("ver must be [major, minor]")
     if ver[0] != SCHEMA_MAJOR:
         raise DecodeError(f"unsupported schema major version {ver[0]} (this build speaks {SCHEMA_MAJOR})")
     st = env["stamp"]
-    if type(st) is not list or len(st) != len(_STAMP_SPEC):
+    if type(st) is not tuple or len(st) != len(_STAMP_SPEC):
         raise DecodeError(f"stamp must be an array of {len(_STAMP_SPEC)} integers")
     stamp = Stamp.trusted(*_stamp_fields(st))
     body = env["body"]
@@ -150,9 +226,13 @@ def _decode(data: Any, max_bytes: int | None, expect: type | None) -> Any:
         if unknown:
             raise DecodeError(f"{cls.__name__}: unknown field {unknown[0][:40]!r}")
     msg = _build(cls, _NAMES[cls], _fields(cls.__name__, spec, body), stamp)
-    if cls is Telemetry:  # the only cross-field invariant
-        try:
-            _check_extra(msg)
-        except FieldError as exc:
-            raise DecodeError(str(exc)) from None
+    if cls is Telemetry:
+        _telemetry_extra(msg)
     return msg
+
+
+def _telemetry_extra(msg: Any) -> None:
+    try:  # the only cross-field invariant
+        _check_extra(msg)
+    except FieldError as exc:
+        raise DecodeError(str(exc)) from None

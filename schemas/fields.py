@@ -33,6 +33,15 @@ class Kind:
         """Constructor-side normalisation (accepts numpy arrays/scalars); raises FieldError."""
         return self.check(value)
 
+    def fast_src(self, v: str) -> tuple[str, str]:
+        """(test, value) Python expressions over the variable ``v`` for the codec's generated fast path.
+
+        ``test`` must be true only for values that ``check`` accepts *and* maps to ``value`` (it may be
+        false for some valid values: those take the generic path, which also names the error). Constants
+        it needs are in :data:`FAST_GLOBALS`.
+        """
+        return "False", v
+
 
 @dataclass(frozen=True, slots=True)
 class Int(Kind):
@@ -54,6 +63,9 @@ class Int(Kind):
     def schema(self) -> dict[str, Any]:
         return {"type": "integer", "minimum": self.lo, "maximum": self.hi}
 
+    def fast_src(self, v: str) -> tuple[str, str]:
+        return f"type({v}) is int and {self.lo!r} <= {v} <= {self.hi!r}", v
+
 
 @dataclass(frozen=True, slots=True)
 class Bool(Kind):
@@ -69,6 +81,9 @@ class Bool(Kind):
 
     def schema(self) -> dict[str, Any]:
         return {"type": "boolean"}
+
+    def fast_src(self, v: str) -> tuple[str, str]:
+        return f"type({v}) is bool", v
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +118,14 @@ class Float(Kind):
         if math.isfinite(self.hi):
             out["maximum"] = self.hi
         return out
+
+    def fast_src(self, v: str) -> tuple[str, str]:
+        test = f"type({v}) is float and {v} - {v} == 0.0"  # ints take the generic path (converted there)
+        if math.isfinite(self.lo):
+            test += f" and {v} >= {self.lo!r}"
+        if math.isfinite(self.hi):
+            test += f" and {v} <= {self.hi!r}"
+        return test, v
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +169,17 @@ class Vec(Kind):
             "maxItems": self.n_max or self.n,
         }
 
+    def fast_src(self, v: str) -> tuple[str, str]:
+        # A tuple (the codec unpacks arrays as tuples) of exact floats whose sum is finite: a NaN or +-Inf
+        # anywhere makes the sum non-finite (a finite sum that overflows only sends a valid vector down
+        # the generic path).
+        finite = f"(_s := sum({v})) - _s == 0.0"
+        if self.n_max:
+            return (f"type({v}) is tuple and {self.n} <= len({v}) <= {self.n_max} "
+                    f"and _only_floats({v}) and {finite}", v)
+        types = "".join(f" and type({v}[{i}]) is float" for i in range(self.n))
+        return f"type({v}) is tuple and len({v}) == {self.n}{types} and {finite}", v
+
 
 @dataclass(frozen=True, slots=True)
 class Str(Kind):
@@ -168,3 +202,19 @@ class Str(Kind):
         if self.choices:
             return {"type": "string", "enum": list(self.choices)}
         return {"type": "string", "maxLength": self.max_len}
+
+    def fast_src(self, v: str) -> tuple[str, str]:
+        if self.choices:
+            literal = "{" + ", ".join(map(repr, self.choices)) + "}"  # compiled to a frozenset constant
+            return f"type({v}) is str and {v} in {literal}", v
+        return f"type({v}) is str and len({v}) <= {self.max_len}", v
+
+
+_FLOAT_ONLY = frozenset((float,))
+
+
+def _only_floats(values: tuple[Any, ...]) -> bool:
+    return set(map(type, values)) <= _FLOAT_ONLY
+
+
+FAST_GLOBALS: dict[str, Any] = {"_only_floats": _only_floats}

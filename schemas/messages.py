@@ -90,19 +90,23 @@ class Stamp(_Validated):
     def trusted(cls, seq: int, t_send_ns: int, echo_seq: int = -1, echo_t_send_ns: int = 0,
                 echo_t_recv_ns: int = 0, echo_hold_ns: int = 0) -> Stamp:
         """Construct without validation, for callers whose values are known-good ints (hot path)."""
-        obj = object.__new__(cls)
-        _set = object.__setattr__
-        _set(obj, "seq", seq)
-        _set(obj, "t_send_ns", t_send_ns)
-        _set(obj, "echo_seq", echo_seq)
-        _set(obj, "echo_t_send_ns", echo_t_send_ns)
-        _set(obj, "echo_t_recv_ns", echo_t_recv_ns)
-        _set(obj, "echo_hold_ns", echo_hold_ns)
+        obj = _new(cls)
+        _set_seq(obj, seq)  # slot descriptors: the frozen dataclass's __setattr__ is bypassed, as in __init__
+        _set_t_send(obj, t_send_ns)
+        _set_echo_seq(obj, echo_seq)
+        _set_echo_t_send(obj, echo_t_send_ns)
+        _set_echo_t_recv(obj, echo_t_recv_ns)
+        _set_echo_hold(obj, echo_hold_ns)
         return obj
 
     def to_wire(self) -> list[int]:
         return [self.seq, self.t_send_ns, self.echo_seq, self.echo_t_send_ns, self.echo_t_recv_ns,
                 self.echo_hold_ns]
+
+
+_new = object.__new__
+_set_seq, _set_t_send, _set_echo_seq, _set_echo_t_send, _set_echo_t_recv, _set_echo_hold = (
+    Stamp.__dict__[f.name].__set__ for f in dataclasses.fields(Stamp))
 
 
 class _Message(_Validated):

@@ -17,11 +17,16 @@ from typing import Any, NamedTuple
 from schemas import DecodeError, decode
 
 _monotonic_ns = time.monotonic_ns
+_tuple_new = tuple.__new__
 
 
 class Received(NamedTuple):
     msg: Any  # a decoded, validated schemas message
     t_recv_ns: int  # our monotonic clock at reception [ns]
+
+
+def _received(msg: Any, t_recv_ns: int) -> Received:
+    return _tuple_new(Received, (msg, t_recv_ns))  # what Received(msg, t) does, minus its Python __new__
 
 
 @dataclass
@@ -52,19 +57,23 @@ class Inbox:
         self._last_seq = -1
         self._backwards = 0
 
-    def on_sample(self, sample: Any) -> None:
-        """Zenoh subscriber callback."""
+    def on_sample(self, sample: Any) -> Received | None:
+        """Zenoh subscriber callback; returns what was stored (None: rejected, see the counters)."""
         t = _monotonic_ns()
         try:
             data = sample.payload.to_bytes()
         except Exception:  # noqa: BLE001 - the callback must never raise
             self.stats.received += 1
             self.stats.internal_errors += 1
-            return
-        self.push(data, t)
+            return None
+        return self.push_received(data, t)
 
     def push(self, data: bytes, t_recv_ns: int) -> bool:
         """Offer raw bytes received at ``t_recv_ns``; True if stored as the newest message."""
+        return self.push_received(data, t_recv_ns) is not None
+
+    def push_received(self, data: bytes, t_recv_ns: int) -> Received | None:
+        """:meth:`push` returning the stored item (None if rejected), for callers that answer right away."""
         st = self.stats
         try:
             st.received += 1
@@ -73,29 +82,30 @@ class Inbox:
             except DecodeError as exc:
                 st.decode_errors += 1
                 self.last_error = str(exc)
-                return False
+                return None
             seq = msg.stamp.seq
+            item = _received(msg, t_recv_ns)
             with self._lock:
                 if seq <= self._last_seq:
                     if seq == self._last_seq:
                         st.duplicates += 1
-                        return False
+                        return None
                     self._backwards += 1
                     if self._backwards < self._resync_after:
                         st.out_of_order += 1
-                        return False
+                        return None
                     st.resyncs += 1
                 self._backwards = 0
                 if self._fresh:
                     st.overwritten += 1
                 self._last_seq = seq
-                self._latest = Received(msg, t_recv_ns)
+                self._latest = item
                 self._fresh = True
                 st.accepted += 1
-                return True
+                return item
         except Exception:  # noqa: BLE001 - never raise into the transport thread
             st.internal_errors += 1
-            return False
+            return None
 
     def take(self, now_ns: int | None = None, max_age_ns: int | None = None) -> Received | None:
         """Newest message not taken yet, or None. With ``max_age_ns``, an older one is discarded as stale."""

@@ -23,6 +23,8 @@ import numpy as np
 
 from schemas import Stamp
 
+_trusted = Stamp.trusted
+
 
 @dataclass(frozen=True)
 class LatencyReport:
@@ -80,12 +82,13 @@ class LatencyTracker:
     # --- stamping ---------------------------------------------------------------------------------
     def stamp_outgoing(self, seq: int, now_ns: int) -> Stamp:
         """Stamp for a message sent now, echoing the last message received from the peer."""
-        seq, now_ns = int(seq), int(now_ns)
-        if self._last_peer_seq < 0:
-            return Stamp.trusted(seq, now_ns)
-        hold = max(0, now_ns - self._last_recv_local)
-        return Stamp.trusted(seq, now_ns, self._last_peer_seq, self._last_peer_t_send, self._last_recv_local,
-                             hold)
+        if type(seq) is not int or type(now_ns) is not int:  # e.g. numpy integers: the wire wants ints
+            seq, now_ns = int(seq), int(now_ns)
+        peer_seq = self._last_peer_seq
+        if peer_seq < 0:
+            return _trusted(seq, now_ns)
+        recv = self._last_recv_local
+        return _trusted(seq, now_ns, peer_seq, self._last_peer_t_send, recv, now_ns - recv if now_ns > recv else 0)
 
     def on_incoming(self, stamp: Stamp, now_ns: int) -> float | None:
         """Record a peer message received at ``now_ns`` (our clock). Returns its RTT sample [s] or None."""

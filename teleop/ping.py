@@ -32,9 +32,8 @@ class PingServer:
         self.answered = 0
 
     def _on_sample(self, sample: object) -> None:
-        t = time.monotonic_ns()
         try:
-            if not self.inbox.push(sample.payload.to_bytes(), t):  # type: ignore[attr-defined]
+            if self.inbox.on_sample(sample) is None:  # rejected: counted in inbox.stats
                 return
             item = self.inbox.take()
             if item is None:

@@ -22,6 +22,8 @@ from teleop.inbox import Inbox, InboxStats, Received
 from teleop.latency import LatencyTracker
 from teleop.zenoh_config import ZenohConfig, zenoh_config
 
+_monotonic_ns = time.monotonic_ns
+
 __all__ = [
     "QOS_CONTROL", "QOS_CONTROL_RELIABLE", "QOS_EVENTS", "QOS_TELEMETRY", "Inbox", "InboxStats", "Keys",
     "Presence", "QoS", "Received", "StampedPublisher", "Transport", "TransportError", "ZenohConfig",
@@ -81,12 +83,12 @@ class StampedPublisher:
         self.send_errors = 0
 
     def publish(self, msg: Any, now_ns: int | None = None) -> bool:
-        now = time.monotonic_ns() if now_ns is None else now_ns
+        now = _monotonic_ns() if now_ns is None else now_ns
         tr = self.tracker
-        stamp = tr.stamp_outgoing(self.seq, now) if tr is not None else _plain_stamp(self.seq, now)
-        self.seq += 1
+        seq = self.seq
+        self.seq = seq + 1
         try:
-            self._pub.put(encode(msg, stamp))
+            self._pub.put(encode(msg, tr.stamp_outgoing(seq, now) if tr is not None else _plain_stamp(seq, now)))
         except Exception:  # noqa: BLE001 - closed session or bad message: count, never raise in the loop
             self.send_errors += 1
             return False

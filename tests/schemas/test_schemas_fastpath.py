@@ -1,0 +1,115 @@
+"""The codec's generated fast decoders must agree with the generic, fully validating path.
+
+``decode`` tries a straight-line decoder per type first and falls back to the generic path when it
+declines. Here both are run on the same (mostly slightly wrong) envelopes: whenever the fast decoder
+accepts, the generic path must accept the same message with the same field types; whenever the generic
+path rejects, so must ``decode``.
+"""
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from schemas_examples import EXAMPLES
+
+from schemas import MESSAGE_TYPES, DecodeError, codec, decode, encode
+
+FAST = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+scalars = (st.none() | st.booleans() | st.integers(-(2**64), 2**64 - 1) | st.floats() | st.text(max_size=6)
+           | st.binary(max_size=4))
+values = scalars | st.lists(scalars, max_size=8) | st.lists(st.floats(), min_size=6, max_size=6)
+
+
+def _generic(data):
+    env = codec._unpack(data, codec.DEFAULT_MAX_BYTES)
+    return codec._decode(env, data, None, None)
+
+
+def _both(data):
+    try:
+        want = _generic(data)
+    except DecodeError:
+        want = None
+    try:
+        got = decode(data)
+    except DecodeError:
+        got = None
+    assert (want is None) == (got is None)
+    if got is not None:
+        assert got == want and type(got) is type(want)
+        for name in codec._NAMES[type(got)]:
+            assert type(getattr(got, name)) is type(getattr(want, name)), name
+    return got
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_valid_messages_take_the_fast_path(msg):
+    env = msgpack.unpackb(encode(msg), use_list=False)
+    fast = codec._FAST[type(msg).TYPE][1]
+    assert fast(env["body"], env["stamp"]) == msg
+    assert _both(encode(msg)) == msg
+
+
+@pytest.mark.parametrize("cls", list(MESSAGE_TYPES.values()))
+def test_defaults_agree(cls):
+    assert _both(encode(cls())) == cls()
+
+
+@FAST
+@given(st.sampled_from(EXAMPLES), st.data())
+def test_one_wrong_field_agrees(msg, data):
+    env = msgpack.unpackb(encode(msg))
+    field = data.draw(st.sampled_from(sorted(env["body"])))
+    env["body"][field] = data.draw(values)
+    try:
+        raw = msgpack.packb(env, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return
+    _both(raw)
+
+
+@FAST
+@given(st.sampled_from(EXAMPLES), st.integers(0, 5), st.integers(-(2**64), 2**64 - 1) | st.floats() | st.booleans())
+def test_wrong_stamp_agrees(msg, i, value):
+    env = msgpack.unpackb(encode(msg))
+    env["stamp"][i] = value
+    try:
+        raw = msgpack.packb(env, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return
+    _both(raw)
+
+
+@FAST
+@given(st.lists(st.floats(width=64) | st.integers(-5, 5), min_size=6, max_size=6))
+def test_vectors_agree_and_non_finite_never_pass(vec):
+    env = msgpack.unpackb(encode(EXAMPLES[1]))
+    env["body"]["w_world"] = vec
+    msg = _both(msgpack.packb(env))
+    assert (msg is not None) == all(math.isfinite(x) for x in vec)
+    if msg is not None:
+        assert all(type(x) is float for x in msg.w_world)
+
+
+def test_finite_vector_whose_sum_overflows_is_still_accepted():
+    env = msgpack.unpackb(encode(EXAMPLES[1]))
+    env["body"]["w_world"] = [1.7e308, 1.7e308, 0.0, 0.0, 0.0, 0.0]
+    msg = _both(msgpack.packb(env))
+    assert msg is not None and msg.w_world[0] == 1.7e308
+
+
+def test_ints_where_floats_are_due_are_converted():
+    env = msgpack.unpackb(encode(EXAMPLES[0]))
+    env["body"]["xi_world"] = [1, 2, 3, 0, 0, 0]
+    msg = _both(msgpack.packb(env))
+    assert msg.xi_world == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0) and all(type(x) is float for x in msg.xi_world)
+
+
+def test_encoder_bytes_match_the_generic_envelope():
+    for msg in EXAMPLES:
+        body = {name: getattr(msg, name) for name in codec._NAMES[type(msg)]}
+        env = {"type": msg.TYPE, "ver": [1, 0], "stamp": msg.stamp.to_wire(), "body": body}
+        assert encode(msg) == msgpack.packb(env, use_bin_type=True)
