@@ -41,7 +41,7 @@ FINDINGS = """## Findings: choices that differ from the paper, and what is not r
   the back obstacle so >= 57.5 deg is required. At 60 deg the least-norm allocation needs 9.43 N per
   rotor for the nominal 3.2 kg (9.72 N for a 3 % heavier vehicle, above the filter's 9.7 N threshold:
   the filter then refuses to pitch that far and no pick >= 60 deg is possible). The pick scenario
-  therefore models inertia (+10 %) and CoM (4 mm) mismatch instead of mass mismatch; the box is hooked
+  therefore models inertia (+10 %) and CoM (4 mm forward, 4 mm low) mismatch instead of mass mismatch; the box is hooked
   at 61.9 deg and lifted by pitching back, attitude error <= 9.0 deg (relaxed bound 10 deg).
 * **DOB baseline.** The baseline feeds back the deviation of the momentum observer's estimate from its
   hover average unscaled (`dob.gain = 1`). In the short (18 s) run its drift keeps the free handle inside
