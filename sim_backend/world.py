@@ -183,19 +183,9 @@ class World:
         # body wrench: sum_i [R^T f_i; r_i x R^T f_i] over the touching points (in index order)
         fx = fy = fz = tx = ty = tz = 0.0
         if pf:
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rl
             for i in sorted(pf) if len(pf) > 1 else pf:
-                wx, wy, wz = pf[i]
-                bx = r00 * wx + r10 * wy + r20 * wz
-                by = r01 * wx + r11 * wy + r21 * wz
-                bz = r02 * wx + r12 * wy + r22 * wz
-                rx, ry, rz = pts[i][:3]
-                fx += bx
-                fy += by
-                fz += bz
-                tx += ry * bz - rz * by
-                ty += rz * bx - rx * bz
-                tz += rx * by - ry * bx
+                bx, by, bz, qx, qy, qz = _body_wrench(Rl, *pf[i], *pts[i][:3])
+                fx, fy, fz, tx, ty, tz = fx + bx, fy + by, fz + bz, tx + qx, ty + qy, tz + qz
         w = self.wrench_body
         if self.box is not None and self.box.attached:
             w[:] = (fx, fy, fz, tx, ty, tz)
@@ -209,22 +199,11 @@ class World:
                 if m != 0.0:
                     if Rl is None:
                         Rl = np.asarray(R, float).ravel().tolist()
-                    r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rl
                     dx, dy, dz = pull.direction_list
                     ax, ay, az = m * dx, m * dy, m * dz
-                    gx += ax
-                    gy += ay
-                    gz += az
-                    bx = r00 * ax + r10 * ay + r20 * az
-                    by = r01 * ax + r11 * ay + r21 * az
-                    bz = r02 * ax + r12 * ay + r22 * az
-                    qx, qy, qz = pull.point_list
-                    fx += bx
-                    fy += by
-                    fz += bz
-                    tx += qy * bz - qz * by
-                    ty += qz * bx - qx * bz
-                    tz += qx * by - qy * bx
+                    gx, gy, gz = gx + ax, gy + ay, gz + az
+                    bx, by, bz, qx, qy, qz = _body_wrench(Rl, ax, ay, az, *pull.point_list)
+                    fx, fy, fz, tx, ty, tz = fx + bx, fy + by, fz + bz, tx + qx, ty + qy, tz + qz
             self._pull_f = (gx, gy, gz)
         if self.gusts is not None:
             g = self.gusts.force_world(t)  # the gusts' buffer, valid until the next update
@@ -392,6 +371,15 @@ def _point_velocity(Rl: list[float], omega: np.ndarray, rx: float, ry: float, rz
     cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
     return (Rl[0] * cx + Rl[1] * cy + Rl[2] * cz + vw[0], Rl[3] * cx + Rl[4] * cy + Rl[5] * cz + vw[1],
             Rl[6] * cx + Rl[7] * cy + Rl[8] * cz + vw[2])
+
+
+def _body_wrench(Rl: list[float], wx: float, wy: float, wz: float, rx: float, ry: float,
+                 rz: float) -> tuple[float, float, float, float, float, float]:
+    """World force (wx, wy, wz) at body point r -> (f, r x f) in B1: f = R^T w."""
+    bx = Rl[0] * wx + Rl[3] * wy + Rl[6] * wz
+    by = Rl[1] * wx + Rl[4] * wy + Rl[7] * wz
+    bz = Rl[2] * wx + Rl[5] * wy + Rl[8] * wz
+    return bx, by, bz, ry * bz - rz * by, rz * bx - rx * bz, rx * by - ry * bx
 
 
 def _acc(d: dict[int, list[float]], key: int, f: tuple[float, float, float]) -> None:
