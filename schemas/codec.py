@@ -15,6 +15,7 @@ other major version, missing/unknown fields, wrong types or lengths, and NaN/Inf
 from __future__ import annotations
 
 import dataclasses
+import threading
 from typing import Any, TypeVar
 
 import msgpack
@@ -96,16 +97,21 @@ def _gen_fast_decoder(cls: type) -> Any:
     return ns[f"fast_{cls.__name__}"]
 
 
-def _packer() -> Any:
-    """One shared C packer (saves building a Packer per call): its ``pack`` of plain dicts, lists, strings
-    and numbers runs entirely in C under the GIL, so concurrent callers cannot interleave. msgpack's
-    pure-Python fallback has no such guarantee: there, pack per call."""
-    if msgpack.Packer.__module__ == "msgpack._cmsgpack":
-        return msgpack.Packer(use_bin_type=True, autoreset=True).pack
-    return lambda obj: msgpack.packb(obj, use_bin_type=True)
+_tls = threading.local()
 
 
-_packb = _packer()
+def _packb(obj: Any) -> bytes:
+    """msgpack bytes of ``obj`` with this thread's own Packer (saves building one per call; a Packer is
+    not safe to share between threads, notably on free-threaded builds). A failed pack leaves partial
+    data in the Packer's buffer: reset it, so the next message starts clean."""
+    packer = getattr(_tls, "packer", None)
+    if packer is None:
+        packer = _tls.packer = msgpack.Packer(use_bin_type=True, autoreset=True)
+    try:
+        return packer.pack(obj)
+    except BaseException:
+        packer.reset()
+        raise
 _unpackb = msgpack.unpackb
 _ENCODERS: dict[type, Any] = {cls: _gen_encoder(cls) for cls in MESSAGE_TYPES.values()}
 _FAST: dict[str, tuple[type, Any]] = {name: (cls, _gen_fast_decoder(cls)) for name, cls in MESSAGE_TYPES.items()}

@@ -18,6 +18,7 @@ from schemas import (
     decode,
     encode,
 )
+from schemas.messages import Stamp
 
 
 def _envelope(msg):
@@ -164,3 +165,29 @@ def test_messages_are_immutable():
 def test_encode_refuses_non_messages():
     with pytest.raises(TypeError):
         encode({"type": "TwistCommand"})
+
+
+def test_a_failed_encode_leaves_no_partial_bytes_for_the_next_message():
+    msg = EXAMPLES[0]
+    with pytest.raises((OverflowError, TypeError, ValueError)):
+        schemas.encode(msg, Stamp.trusted(2**70, 0))  # unpackable int: fails half way through the envelope
+    assert schemas.decode(schemas.encode(msg)) == msg
+
+
+def test_threads_encoding_at_once_each_get_their_own_message():
+    import threading
+
+    msgs = list(EXAMPLES)
+    wrong = []
+
+    def worker(m):
+        for _ in range(2000):
+            if schemas.decode(schemas.encode(m)) != m:
+                wrong.append(m)
+
+    threads = [threading.Thread(target=worker, args=(m,)) for m in msgs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not wrong
