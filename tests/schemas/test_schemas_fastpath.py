@@ -113,3 +113,37 @@ def test_encoder_bytes_match_the_generic_envelope():
         body = {name: getattr(msg, name) for name in codec._NAMES[type(msg)]}
         env = {"type": msg.TYPE, "ver": [1, 0], "stamp": msg.stamp.to_wire(), "body": body}
         assert encode(msg) == msgpack.packb(env, use_bin_type=True)
+
+
+@FAST
+@given(st.sampled_from(EXAMPLES), st.sampled_from(["type", "ver", "stamp", "body", "extra"]), st.data())
+def test_one_wrong_envelope_entry_agrees(msg, key, data):
+    """The fast branch repeats the envelope checks (type, version, stamp shape, body, key set): a change
+    to either copy that lets them drift apart fails here."""
+    env = msgpack.unpackb(encode(msg))
+    env[key] = data.draw(values | st.sampled_from([list(MESSAGE_TYPES), [1, 0], [2, 0], [1, 99], {}]) | st.text())
+    if key == "type" and data.draw(st.booleans()):
+        env[key] = data.draw(st.sampled_from(list(MESSAGE_TYPES)))  # a valid type with another type's body
+    try:
+        raw = msgpack.packb(env, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return
+    _both(raw)
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+@pytest.mark.parametrize("expect", [None, *MESSAGE_TYPES.values()], ids=lambda c: getattr(c, "__name__", "any"))
+@pytest.mark.parametrize("max_bytes", [None, 64, 100_000])
+def test_expect_and_max_bytes_agree(msg, expect, max_bytes):
+    data = encode(msg)
+    env = codec._unpack(data, max_bytes or codec.DEFAULT_MAX_BYTES) if len(data) <= (max_bytes or 16384) else None
+    try:
+        want = codec._decode(env, data, max_bytes, expect) if env is not None else None
+    except DecodeError:
+        want = None
+    try:
+        got = decode(data, max_bytes=max_bytes, expect=expect)
+    except DecodeError:
+        got = None
+    assert got == want
+    assert (got is not None) == (expect in (None, type(msg)) and len(data) <= (max_bytes or type(msg).MAX_BYTES))
