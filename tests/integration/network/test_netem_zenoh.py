@@ -22,12 +22,15 @@ def _p99(values: list[float]) -> float:
     return ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
 
 
-def _pingpong(net, proto: str, count: int) -> dict:
+def _pingpong(net, proto: str, count: int, congestion: str = "block") -> dict:
+    """Echo `count` messages at 200 Hz. Default `block`: zenoh never discards at the sender, so every
+    loss is the link's (with `drop` a loaded machine also loses messages in zenoh's transmit queue)."""
     endpoint = f"{proto}/{net.b.addr}:7447"
-    pong = net.b.popen([sys.executable, SCRIPT, "pong", "--listen", endpoint],
+    cc = ["--congestion", congestion]
+    pong = net.b.popen([sys.executable, SCRIPT, "pong", "--listen", endpoint, *cc],
                        stdout=subprocess.PIPE, text=True)
     assert pong.stdout.readline().strip() == "READY"
-    out = net.a.run([sys.executable, SCRIPT, "ping", "--connect", endpoint, "--count", str(count)],
+    out = net.a.run([sys.executable, SCRIPT, "ping", "--connect", endpoint, "--count", str(count), *cc],
                     timeout=90)
     result = json.loads(out.stdout.splitlines()[-1])
     assert result["ready"], f"zenoh {proto} session over the emulated link never came up"
@@ -45,9 +48,9 @@ def test_zenoh_rtt_is_twice_the_injected_one_way_delay():
 
 
 def test_tcp_vs_udp_endpoints_at_one_percent_loss():
-    """Finding recorded in deploy/README.md: at 1% loss each way, reliable TCP delivers everything but
-    head-of-line blocking stretches the tail; UDP (best effort) drops ~2% of round trips and keeps the
-    tail at the propagation delay."""
+    """Finding recorded in deploy/README.md: at 1% loss each way, reliable TCP (with blocking congestion
+    control, so zenoh discards nothing) delivers everything but head-of-line blocking stretches the tail;
+    UDP (best effort) drops ~2% of round trips and keeps the tail at the propagation delay."""
     results = {}
     for proto in ("tcp", "udp"):
         with two_hosts(delay_ms=20, jitter_ms=5, loss=0.01, seed=1) as net:

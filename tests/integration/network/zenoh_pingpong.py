@@ -7,6 +7,12 @@ Peers with scouting off and explicit endpoints. `ping` waits until the path work
 sends `count` stamped messages open-loop at `interval` (200 Hz = the command rate) and prints JSON:
 sent, received, rtt_ms, seqs and recv_at (monotonic receipt time) per echoed message; it prints
 STREAMING when the timed stream starts.
+
+`--congestion` picks zenoh's congestion control for both publishers. `drop` (the stations' control-stream
+QoS) may discard a message at the sender when the transmit queue has no free batch for 1 ms (zenoh's
+default: 2 batches per priority, and an express message takes a batch of its own), e.g. when a burst
+released by a TCP retransmission is echoed back at once. `block` never discards, so over TCP every message
+put is delivered.
 """
 
 from __future__ import annotations
@@ -36,9 +42,12 @@ def session(listen: list[str], connect: list[str], lease_ms: int | None = None) 
     return zenoh.open(conf)
 
 
+CONGESTION = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
+
+
 def pong(args: argparse.Namespace) -> None:
     s = session(args.listen, args.connect, args.lease_ms)
-    pub = s.declare_publisher(PONG, express=True)
+    pub = s.declare_publisher(PONG, express=True, congestion_control=CONGESTION[args.congestion])
     s.declare_subscriber(PING, lambda sample: pub.put(sample.payload.to_bytes()))
     print("READY", flush=True)
     while True:
@@ -58,7 +67,7 @@ def ping(args: argparse.Namespace) -> None:
         got_any.set()
 
     s.declare_subscriber(PONG, on_pong)
-    pub = s.declare_publisher(PING, express=True)
+    pub = s.declare_publisher(PING, express=True, congestion_control=CONGESTION[args.congestion])
     deadline = time.monotonic() + args.warmup
     while not got_any.is_set() and time.monotonic() < deadline:  # path up and both sides declared
         pub.put(_HDR.pack(0xFFFFFFFF, time.monotonic()))
@@ -90,6 +99,8 @@ def main() -> None:
     parser.add_argument("--interval", type=float, default=0.005)
     parser.add_argument("--wait", type=float, default=1.0)
     parser.add_argument("--warmup", type=float, default=15.0)
+    parser.add_argument("--congestion", choices=sorted(CONGESTION), default="drop",
+                        help="zenoh congestion control of both publishers (drop = the stations' control QoS)")
     parser.add_argument("--lease-ms", type=int, default=None, help="link lease; also fast reconnect")
     args = parser.parse_args()
     pong(args) if args.role == "pong" else ping(args)
