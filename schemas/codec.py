@@ -8,8 +8,9 @@ Wire envelope (a msgpack map, exactly these four keys)::
 ``decode`` either returns a fully validated message or raises :class:`DecodeError`; it never raises
 anything else and never returns a partially filled message. It rejects: non-bytes input, oversize
 payloads (global ``max_bytes`` and a small per-type limit for control messages), truncated bytes,
-trailing garbage, msgpack extension types, wrong envelope, unknown type, unexpected type (``expect``),
-other major version, missing/unknown fields, wrong types or lengths, and NaN/Inf.
+trailing garbage, msgpack extension types, maps with a repeated key (which entry wins would be up to the
+reader), wrong envelope, unknown type, unexpected type (``expect``), other major version, missing/unknown
+fields, wrong types or lengths, and NaN/Inf.
 """
 
 from __future__ import annotations
@@ -113,6 +114,16 @@ def _packb(obj: Any) -> bytes:
         packer.reset()
         raise
 _unpackb = msgpack.unpackb
+
+
+def _map(pairs: Any) -> dict:
+    """Every msgpack map: a dict, or DecodeError when a key repeats (a plain unpack keeps the last one)."""
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        raise DecodeError(f"map with a repeated key ({len(pairs)} entries, {len(d)} distinct keys)")
+    return d
+
+
 _ENCODERS: dict[type, Any] = {cls: _gen_encoder(cls) for cls in MESSAGE_TYPES.values()}
 _FAST: dict[str, tuple[type, Any]] = {name: (cls, _gen_fast_decoder(cls)) for name, cls in MESSAGE_TYPES.items()}
 
@@ -132,7 +143,8 @@ def _unpack(data: Any, limit: int) -> Any:
         raise DecodeError(f"payload of {len(data)} bytes exceeds the limit of {limit}")
     try:
         # arrays come out as tuples: the vector fields' own type, so no copy is needed
-        return _unpackb(data, use_list=False, raw=False, strict_map_key=True, ext_hook=_reject_ext, timestamp=0)
+        return _unpackb(data, use_list=False, raw=False, strict_map_key=True, ext_hook=_reject_ext, timestamp=0,
+                        object_pairs_hook=_map)
     except DecodeError:
         raise
     except msgpack.ExtraData:

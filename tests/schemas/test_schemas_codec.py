@@ -108,6 +108,40 @@ def test_decode_rejects_with_clear_reason(data, reason):
         decode(data)
 
 
+def _raw_envelope(head: list[tuple], body: list[tuple]) -> bytes:
+    """An envelope written entry by entry, "body" last (so a key may repeat, which a dict cannot express)."""
+    packer = msgpack.Packer(use_bin_type=True)
+
+    def pairs(items: list[tuple], tail: bytes = b"", extra: int = 0) -> bytes:
+        return packer.pack_map_header(len(items) + extra) + b"".join(packer.pack(k) + packer.pack(v)
+                                                                      for k, v in items) + tail
+    return pairs(head, packer.pack("body") + pairs(body), extra=1)
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+@pytest.mark.parametrize("where", ["envelope", "body"])
+def test_a_repeated_map_key_is_rejected_not_resolved_last_wins(msg, where):
+    """Two readers could disagree on which entry of a repeated key counts; a strict codec takes neither.
+    The repeat carries the *same* value, so only the repetition itself can be the reason."""
+    env = _envelope(msg)
+    body = list(env.pop("body").items())
+    head = list(env.items())
+    assert decode(_raw_envelope(head, body)) == msg  # written this way without a repeat: the message
+    if where == "body":
+        body.append(body[0])
+    else:
+        head.append(head[0])
+    with pytest.raises(DecodeError, match="repeated key"):
+        decode(_raw_envelope(head, body))
+
+
+def test_non_string_map_keys_are_rejected():
+    env = _envelope(EXAMPLES[0])
+    env["body"][7] = 1.0
+    with pytest.raises(DecodeError, match="malformed"):
+        decode(_pack(env))
+
+
 def test_missing_field_is_rejected():
     env = _envelope(EXAMPLES[0])
     del env["body"]["mode"]
