@@ -132,15 +132,20 @@ def analyse(out: Path, cell: Cell, p: MatrixParams, t_cut: float | None = None,
     if settled.any():
         res["e_p_max_hold_m"] = float(e_p[settled].max())
     if t_cut is not None:
-        res.update(_cut_figures(p, ts, states, a_wire, tm, f_fb, t_cut, t_restore))
+        res.update(_cut_figures(p, ts, states, a_wire, m_wire, tm, f_fb, t_cut, t_restore))
     res["checks"] = checks(res, p)
     res["ok"] = all(res["checks"].values())
     return res
 
 
-def _cut_figures(p, ts, states, a_wire, tm, f_fb, t_cut, t_restore) -> dict[str, Any]:
+def _cut_figures(p, ts, states, a_wire, m_wire, tm, f_fb, t_cut, t_restore) -> dict[str, Any]:
     rx = np.array([t for t, _ in a_wire.get("aerial/rx/twist", [])])
     last_rx = float(rx[rx < t_cut + 0.2].max())  # newest command that made it before the cut
+    # the master's side likewise: its feedback timeout runs from the newest wrench it received (a host or
+    # forwarder stall at the cut can deliver the last ones late), and none may arrive during the cut
+    fb_rx = np.array([t for t, _ in m_wire.get("master/rx/wrench", [])])
+    before = fb_rx[fb_rx < t_cut + 0.2]
+    last_fb_rx = float(before.max()) if before.size else t_cut
     i_hold = next((i for i, (t, s) in enumerate(zip(ts, states, strict=True)) if t > t_cut - 0.2 and s == "HOLD"),
                   None)
     t_hold = float(ts[i_hold]) if i_hold is not None else float("nan")
@@ -155,7 +160,9 @@ def _cut_figures(p, ts, states, a_wire, tm, f_fb, t_cut, t_restore) -> dict[str,
         "hold_after_last_rx_s": t_hold - last_rx, "hold_after_cut_s": t_hold - t_cut,
         "left_hold_via": first_resume[1], "left_hold_after_restore_s": float(first_resume[0]) - t_restore,
         "reengaged": "ENGAGED" in resumed,
-        "feedback_zero_during_cut": bool(np.all(f_fb[(tm > t_cut + p.ramp_s + 0.05) & (tm < t_restore)] == 0.0)),
+        "feedback_rx_during_cut": int(np.count_nonzero((fb_rx >= t_cut + 0.2) & (fb_rx < t_restore))),
+        "feedback_zero_during_cut": bool(np.all(f_fb[(tm > max(t_cut, last_fb_rx) + p.ramp_s + 0.05)
+                                                     & (tm < t_restore)] == 0.0)),
     }
 
 
@@ -188,14 +195,18 @@ def checks(r: dict[str, Any], p: MatrixParams, sched_slack_s: float = 0.05) -> d
             r.get("hold_after_last_rx_s", nan) <= p.cmd_timeout_s + p.period_s + sched_slack_s
         c["no_resume_until_reengage"] = r.get("left_hold_via") == "IDLE" \
             and r.get("left_hold_after_restore_s", nan) > 0 and r.get("reengaged", False)
-        c["feedback_zero_during_cut"] = r.get("feedback_zero_during_cut", False)
+        c["feedback_zero_during_cut"] = r.get("feedback_zero_during_cut", False) \
+            and r.get("feedback_rx_during_cut", 1) == 0
     return c
 
 
 def stalled_before_contact(r: dict[str, Any], p: MatrixParams) -> bool:
     """A scheduling stall of a non-RT station or of the userspace forwarder made the commands stale
-    (a correct HOLD) before the tool reached the wall: the cell says nothing about contact; rerun it."""
-    return not r["wall_reached"] and r["spurious_holds"] > 0 and checks(r, p)["holds_explained"]
+    (a correct HOLD) before the tool reached the wall, or, in a cut cell, left the station out of
+    ENGAGED when the cut began: the cell says nothing about contact or the cut; rerun it."""
+    if not (r["spurious_holds"] > 0 and checks(r, p)["holds_explained"]):
+        return False
+    return not r["wall_reached"] or (r["cut_s"] > 0 and not r.get("engaged_at_cut", True))
 
 
 # ---- the table and the command ------------------------------------------------------------------

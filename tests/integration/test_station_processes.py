@@ -91,8 +91,13 @@ def test_injected_bad_messages_are_rejected_and_the_loop_keeps_rate(pair, tmp_pa
         encode(TwistCommand(engaged=True, xi_world=(3.0, 0, 0, 0, 0, 0)), Stamp(seq=0, t_send_ns=0)),  # replay
     ]
     with zenoh.open(conf) as s:
-        pub = s.declare_publisher(key)
-        time.sleep(0.5)
+        # BLOCK: every bad message is put on the wire (DROP may discard some in the transmit queue of a
+        # loaded machine, and the count below must be exact); sent once the station's subscriber is known
+        pub = s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + 10.0
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert pub.matching_status.matching, "the aerial station's command subscriber never matched"
         for _ in range(40):
             for b in bad:
                 pub.put(b)

@@ -67,9 +67,13 @@ def check_report(out, count=1000):
     assert 0 < rep["rtt_min"] <= rep["rtt_p50"] <= rep["rtt_p99"] <= rep["rtt_max"] < 1.0
     # same host, same monotonic clock: the true offset is 0, and the estimate is within its bound
     assert abs(rep["offset"]) <= rep["asymmetry_bound"] + 1e-4
-    # one-way delays are non-negative within the bound and add up to the round trip
+    # one-way delays are non-negative within the bound; every sample's up + down is its round trip, so
+    # (with >= 98 % of samples at or under both p99s) the RTT median is at most the sum of the p99s and
+    # neither one-way median exceeds the RTT tail. (Medians do not add: up_p50 + down_p50 = rtt_p50
+    # holds only while the delays are tight, and not on a loaded machine.)
     assert rep["up_p50"] >= -rep["asymmetry_bound"] and rep["down_p50"] >= -rep["asymmetry_bound"]
-    assert rep["up_p50"] + rep["down_p50"] == pytest.approx(rep["rtt_p50"], abs=0.5e-3)
+    assert rep["rtt_p50"] <= rep["up_p99"] + rep["down_p99"] + 1e-6
+    assert max(rep["up_p50"], rep["down_p50"]) <= rep["rtt_p99"] + rep["asymmetry_bound"] + 1e-6
 
 
 def test_peer_to_peer_1000_commands_and_feedbacks():

@@ -86,8 +86,13 @@ def test_entry_point_factory_and_idempotent_hold():
         be.engage()
         for _ in range(100):  # the station calls hold() every cycle while in FAULT
             be.hold()
-        time.sleep(0.3)  # no autopilot here: the I/O thread refuses the (single) exit request
-        refused = [e.text for e in be.drain_events() if e.kind == "refused"]
+        refused: list[str] = []  # no autopilot here: the I/O thread refuses the (single) exit request
+        deadline = time.monotonic() + 5.0
+        while not refused and time.monotonic() < deadline:
+            time.sleep(0.05)
+            refused += [e.text for e in be.drain_events() if e.kind == "refused"]
+        time.sleep(0.3)  # and nothing else is refused after it (the 100 holds were one request)
+        refused += [e.text for e in be.drain_events() if e.kind == "refused"]
         assert refused == ["mode AUTO.LAND not requested: no autopilot heartbeat"]  # OFFBOARD replaced
     finally:
         be.close()

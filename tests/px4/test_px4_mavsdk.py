@@ -33,6 +33,18 @@ def poll(fn, timeout=5.0):
     return fn()
 
 
+def retry(call, timeout=10.0):
+    """``call()``, repeated every 0.2 s while it raises (e.g. a refused offboard start), until ``timeout``."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            return call()
+        except Exception:
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.2)
+
+
 def test_mavsdk_sees_telemetry_arms_and_starts_offboard(emulator):
     emu, port = emulator()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -57,7 +69,7 @@ def test_mavsdk_sees_telemetry_arms_and_starts_offboard(emulator):
         # offboard: a setpoint first (MAVSDK then streams it at 20 Hz), then start, then arm
         off.set_attitude(Attitude(0.0, 0.0, 0.0, 0.6))
         time.sleep(1.3)  # the emulator, like PX4, wants the stream for > 1 s
-        off.start()
+        retry(off.start)  # (> 1 s of *its* clock, which skips time the machine stalled it: retry a refusal)
         assert poll(lambda: tel.flight_mode() == FlightMode.OFFBOARD)
         act.arm()
         assert poll(lambda: tel.armed())
