@@ -1,15 +1,27 @@
-"""Plays systemd's part for a Type=notify service with WatchdogSec, so tests (and later the real
-stations) can be checked without systemd as PID 1:
+"""Plays systemd's part for a Type=notify service with TimeoutStartSec and WatchdogSec, so tests (and
+later the real stations) can be checked without systemd as PID 1:
 
     with NotifyHarness([python, "-m", "aerial_station.cli", ...], watchdog_sec=1.0) as h:
-        assert h.wait_ready(20)
+        assert h.wait_ready(30)
         ...  # stop the loop somehow
         rc = h.wait_exit(5)   # -SIGABRT if the watchdog fired
 
 It binds a NOTIFY_SOCKET datagram socket, sets WATCHDOG_USEC and WATCHDOG_PID (the pid of the exec'd
-process, via a tiny `sh -c exec` trampoline, as systemd sets it to the main pid), records every
-notification, and when no WATCHDOG=1 arrives for `watchdog_sec` (counted from launch, reset by each ping,
-as systemd does) sends SIGABRT (systemd's default WatchdogSignal), then SIGKILL after `abort_grace_s`.
+process, via a tiny `sh -c exec` trampoline, as systemd sets it to the main pid) and records every
+notification. The two supervision phases follow systemd.service(5) and src/core/service.c:
+
+- Start-up (until READY=1) is bounded by `timeout_start_sec` (TimeoutStartSec=; default 30 s, what the
+  shipped units in deploy/systemd/ set). If READY=1 has not arrived by then, the process gets SIGTERM
+  (systemd's default KillSignal, TimeoutStartFailureMode=terminate), then SIGKILL after `stop_grace_s`
+  (TimeoutStopSec=).
+- The watchdog (WatchdogSec=) "is activated when the start-up is completed": its clock starts at
+  READY=1, not at launch, so a slow start-up is never a watchdog failure. Each WATCHDOG=1 resets it;
+  as in systemd, a WATCHDOG=1 (or WATCHDOG_USEC=) received during start-up also arms it early. When no
+  ping arrives for `watchdog_sec` the process gets SIGABRT (default WatchdogSignal), then SIGKILL
+  after `abort_grace_s` (TimeoutAbortSec=). WATCHDOG=trigger fires it at once, even without WatchdogSec.
+
+Timers are checked every 20 ms (the socket's receive timeout), so an action comes 0-20 ms after its
+deadline plus whatever scheduling delay the machine adds.
 """
 
 from __future__ import annotations
@@ -25,6 +37,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+TIMEOUT_START_SEC = 30.0  # TimeoutStartSec= of deploy/systemd/teleop-{aerial,master,router}.service
+
 
 @dataclass
 class Notification:
@@ -33,13 +47,20 @@ class Notification:
 
 
 class NotifyHarness:
-    def __init__(self, argv: Sequence[str], watchdog_sec: float | None = None, abort_grace_s: float = 2.0,
-                 env: dict[str, str] | None = None, **popen_kwargs) -> None:
+    def __init__(self, argv: Sequence[str], watchdog_sec: float | None = None,
+                 timeout_start_sec: float | None = TIMEOUT_START_SEC, abort_grace_s: float = 2.0,
+                 stop_grace_s: float = 2.0, env: dict[str, str] | None = None, **popen_kwargs) -> None:
         self.watchdog_sec = watchdog_sec
+        self.timeout_start_sec = timeout_start_sec
         self.abort_grace_s = abort_grace_s
+        self.stop_grace_s = stop_grace_s
         self.notifications: list[Notification] = []
-        self.watchdog_fired_at: float | None = None
-        self.killed_at: float | None = None
+        self.ready_at: float | None = None  # READY=1 received: start-up complete
+        self.last_ping_at: float | None = None  # watchdog clock; None until armed (READY=1 or a ping)
+        self.watchdog_fired_at: float | None = None  # SIGABRT sent
+        self.start_timeout_at: float | None = None  # TimeoutStartSec expired: SIGTERM sent
+        self.killed_at: float | None = None  # SIGKILL sent (after either of the above)
+        self._triggered = False
         self._lock = threading.Lock()
         self._ready = threading.Event()
         self._stop = threading.Event()
@@ -55,7 +76,6 @@ class NotifyHarness:
             child_env["WATCHDOG_USEC"] = str(int(watchdog_sec * 1e6))
         trampoline = ["sh", "-c", 'WATCHDOG_PID=$$ exec "$@"', "sh", *argv]
         self.started_at = time.monotonic()
-        self.last_ping_at = self.started_at
         self.proc = subprocess.Popen(trampoline, env=child_env, **popen_kwargs)
         self._thread = threading.Thread(target=self._run, name="notify-harness", daemon=True)
         self._thread.start()
@@ -86,17 +106,30 @@ class NotifyHarness:
                 self._record(data)
             except TimeoutError:
                 pass
-            now = time.monotonic()
             if self.proc.poll() is not None:
                 continue
-            if self.watchdog_fired_at is None and self.watchdog_sec is not None \
-                    and now - self.last_ping_at > self.watchdog_sec:
+            now = time.monotonic()
+            if self.killed_at is not None:
+                continue
+            if self.watchdog_fired_at is not None:
+                if now - self.watchdog_fired_at > self.abort_grace_s:  # TimeoutAbortSec
+                    self._kill(now)
+            elif self.start_timeout_at is not None:
+                if now - self.start_timeout_at > self.stop_grace_s:  # TimeoutStopSec
+                    self._kill(now)
+            elif self._watchdog_expired(now):
                 self.watchdog_fired_at = now
                 self._signal(signal.SIGABRT)
-            elif self.watchdog_fired_at is not None and self.killed_at is None \
-                    and now - self.watchdog_fired_at > self.abort_grace_s:
-                self.killed_at = now
-                self._signal(signal.SIGKILL)
+            elif self.ready_at is None and self.timeout_start_sec is not None \
+                    and now - self.started_at > self.timeout_start_sec:
+                self.start_timeout_at = now
+                self._signal(signal.SIGTERM)
+
+    def _watchdog_expired(self, now: float) -> bool:
+        if self._triggered:
+            return True
+        return self.watchdog_sec is not None and self.last_ping_at is not None \
+            and now - self.last_ping_at > self.watchdog_sec
 
     def _record(self, data: bytes) -> None:
         now = time.monotonic()
@@ -104,14 +137,21 @@ class NotifyHarness:
         fields = dict(line.split("=", 1) for line in lines if "=" in line)
         with self._lock:
             self.notifications.append(Notification(now, fields))
-        if fields.get("READY") == "1":
+        if "WATCHDOG_USEC" in fields:  # override; systemd re-arms the watchdog from now
+            self.watchdog_sec = int(fields["WATCHDOG_USEC"]) * 1e-6 or None
+            self.last_ping_at = now
+        if fields.get("READY") == "1" and self.ready_at is None:
+            self.ready_at = now  # start-up complete: the start timeout ends, the watchdog starts
+            self.last_ping_at = now
             self._ready.set()
         if fields.get("WATCHDOG") == "1":
             self.last_ping_at = now
         if fields.get("WATCHDOG") == "trigger":
-            self.last_ping_at = float("-inf")
-        if "WATCHDOG_USEC" in fields:
-            self.watchdog_sec = int(fields["WATCHDOG_USEC"]) * 1e-6
+            self._triggered = True
+
+    def _kill(self, now: float) -> None:
+        self.killed_at = now
+        self._signal(signal.SIGKILL)
 
     def _signal(self, sig: int) -> None:
         try:

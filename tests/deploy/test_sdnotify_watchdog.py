@@ -1,7 +1,9 @@
 """teleop.sdnotify against a socket, and a dummy control loop under the systemd-like notify harness.
 
 Tolerance: the harness polls every 20 ms and the machine is shared, so the watchdog kill must come
-no earlier than WatchdogSec after the last ping and no later than WatchdogSec + 0.5 s.
+no earlier than WatchdogSec after the last ping (the start-up SIGTERM no earlier than TimeoutStartSec
+after launch) and no later than 0.5 s after that. The watchdog clock starts at READY=1, as systemd's
+does, so how long the start-up takes on a loaded machine does not matter (up to TimeoutStartSec).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from teleop.sdnotify import SdNotifier, WatchdogPacer, watchdog_usec_from_env
 
 LOOP = [sys.executable, str(Path(__file__).with_name("dummy_control_loop.py"))]
 WATCHDOG_SEC = 1.0
+START_LIMIT_S = 1.0  # TimeoutStartSec for the start-up test (the shipped units use 30 s)
 KILL_TOLERANCE_S = 0.5
 
 
@@ -102,6 +105,31 @@ def test_clean_exit_sends_stopping_and_is_not_killed():
     assert h.fields("STOPPING") and h.fields("STOPPING")[0][1] == "1"
 
 
-def test_a_process_that_never_becomes_ready_is_detected():
-    with NotifyHarness([*LOOP, "--run-s", "5", "--no-ready"], watchdog_sec=None) as h:
-        assert not h.wait_ready(1.0)
+def test_slow_start_up_is_not_a_watchdog_failure_but_a_hang_after_ready_is():
+    # silent for 3 x WatchdogSec before READY=1: systemd's watchdog only starts at READY=1
+    with NotifyHarness([*LOOP, "--ready-after-s", "1.5", "--run-s", "0.5", "--then", "hang"],
+                       watchdog_sec=0.5) as h:
+        assert h.wait_ready(20), "dummy loop never sent READY=1"
+        rc = h.wait_exit(20)
+        pings = h.pings
+    assert h.ready_at - h.started_at >= 1.5 > h.watchdog_sec
+    assert rc == -signal.SIGABRT and h.start_timeout_at is None
+    assert h.watchdog_fired_at > h.ready_at + 0.5  # not before the loop had run and hung
+    silence = h.watchdog_fired_at - pings[-1]
+    print(f"READY after {h.ready_at - h.started_at:.3f} s (WatchdogSec=0.5), watchdog fired {silence:.3f} s "
+          "after the last ping")
+    assert 0.5 <= silence <= 0.5 + KILL_TOLERANCE_S, silence
+
+
+def test_a_process_that_never_becomes_ready_is_stopped_by_the_start_up_limit():
+    # it pings the watchdog all along (that arms the watchdog, as in systemd) but never sends READY=1:
+    # pings are no substitute for READY, TimeoutStartSec ends it with SIGTERM
+    with NotifyHarness([*LOOP, "--run-s", "60", "--then", "exit", "--no-ready"], watchdog_sec=WATCHDOG_SEC,
+                       timeout_start_sec=START_LIMIT_S) as h:
+        rc = h.wait_exit(20)
+    assert not h.fields("READY") and h.ready_at is None
+    assert len(h.pings) >= 2
+    assert rc == -signal.SIGTERM and h.watchdog_fired_at is None and h.killed_at is None
+    waited = h.start_timeout_at - h.started_at
+    print(f"start-up limit: SIGTERM {waited:.3f} s after launch (TimeoutStartSec={START_LIMIT_S})")
+    assert START_LIMIT_S <= waited <= START_LIMIT_S + KILL_TOLERANCE_S, waited

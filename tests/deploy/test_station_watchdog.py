@@ -1,7 +1,9 @@
 """The real aerial station (`teleop-aerial --backend sim`) under the systemd-like notify harness.
 
 What this proves, and what it does not:
-- The station sends READY=1 once it runs disengaged, and WATCHDOG=1 every ~WatchdogSec/2 while its
+- The station sends READY=1 once it runs disengaged (within TimeoutStartSec, 30 s as in the shipped
+  unit; the watchdog clock starts at READY=1, as systemd's does, so a slow start-up on a loaded machine
+  is not a watchdog failure), and WATCHDOG=1 every ~WatchdogSec/2 while its
   control loop runs (`teleop.station_runner.run_loop` pings after each `step()`, from the loop thread).
 - A station whose loop stops running (SIGSTOP freezes every thread, as a deadlock, a stuck syscall or
   a starved process would stop the loop) stops pinging, and the supervisor fires its watchdog no
@@ -23,7 +25,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sd_notify_harness import NotifyHarness
+from sd_notify_harness import TIMEOUT_START_SEC, NotifyHarness
 
 pytestmark = pytest.mark.integration
 WATCHDOG_SEC = 1.0
@@ -48,7 +50,10 @@ def test_real_aerial_station_readies_pings_and_is_killed_when_its_loop_hangs(tmp
     log = open(tmp_path / "aerial.log", "w")  # noqa: SIM115 - closed below
     with NotifyHarness(_aerial(tmp_path, _free_port()), watchdog_sec=WATCHDOG_SEC, abort_grace_s=5.0,
                        stdout=log, stderr=log) as h:
-        assert h.wait_ready(30), "teleop-aerial never sent READY=1\n" + (tmp_path / "aerial.log").read_text()
+        ready = h.wait_ready(TIMEOUT_START_SEC + 5)
+        assert ready, (f"teleop-aerial never sent READY=1 (start-up limit hit at {h.start_timeout_at})\n"
+                       + (tmp_path / "aerial.log").read_text())
+        ready_after = h.ready_at - h.started_at
         ready_status = h.fields("STATUS")[0][1]
         time.sleep(2.0)  # live loop: pings
         live_pings = list(h.pings)
@@ -66,10 +71,12 @@ def test_real_aerial_station_readies_pings_and_is_killed_when_its_loop_hangs(tmp
     gaps = [b - a for a, b in zip(live_pings, live_pings[1:], strict=False)]
     assert max(gaps) < WATCHDOG_SEC, gaps  # pinged every ~WatchdogSec/2 while the loop ran
     assert fired is not None, "the harness never fired the watchdog on the stopped station"
-    last_ping = max(p for p in h.pings if p <= stopped_at + 0.05)
+    assert fired > stopped_at, "the watchdog fired while the loop was still running"
+    last_ping = max(p for p in h.pings if p <= fired)  # the ping the harness's timer ran from
     silence = fired - last_ping
-    print(f"teleop-aerial: READY status {ready_status!r}, ping gaps {min(gaps):.3f}-{max(gaps):.3f} s, "
-          f"watchdog fired {silence:.3f} s after the last ping (WatchdogSec={WATCHDOG_SEC}), rc {rc}")
+    print(f"teleop-aerial: READY after {ready_after:.3f} s, status {ready_status!r}, "
+          f"ping gaps {min(gaps):.3f}-{max(gaps):.3f} s, watchdog fired {silence:.3f} s after the last ping "
+          f"(WatchdogSec={WATCHDOG_SEC}), rc {rc}")
     assert WATCHDOG_SEC <= silence <= WATCHDOG_SEC + KILL_TOLERANCE_S, silence
     assert rc == -signal.SIGABRT, rc
     assert h.killed_at is None  # SIGABRT sufficed; no SIGKILL escalation needed

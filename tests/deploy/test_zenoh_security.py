@@ -64,6 +64,12 @@ def tls_paths(side: str, ca: Path, cert: Path | None, key: Path | None) -> dict:
     return paths
 
 
+DEADLINE_S = 10.0  # bound on declaration propagation / delivery that a loaded machine must meet
+OBSERVE_S = 1.0  # after the control flow has delivered: how long a denied put gets to show up
+COUNT = 20
+PAYLOAD, DENIED = b"c" * 64, b"d" * 64  # control (allowed) vs denied payloads, told apart on receipt
+
+
 class Inbox:
     def __init__(self) -> None:
         self.samples: list[bytes] = []
@@ -77,6 +83,10 @@ class Inbox:
         with self._lock:
             return len(self.samples)
 
+    def count(self, payload: bytes) -> int:
+        with self._lock:
+            return sum(1 for s in self.samples if s == payload)
+
 
 @contextmanager
 def sessions(aerial_conf: zenoh.Config, master_conf: zenoh.Config) -> Iterator[tuple]:
@@ -88,25 +98,73 @@ def sessions(aerial_conf: zenoh.Config, master_conf: zenoh.Config) -> Iterator[t
         yield aerial, master
 
 
-def linked(session: zenoh.Session, timeout: float) -> bool:
+def poll(condition, timeout: float, every: float = 0.02) -> bool:
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if list(session.info.peers_zid()):
+    while True:
+        if condition():
             return True
-        time.sleep(0.05)
-    return False
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(every)
 
 
-def deliveries(sender: zenoh.Session, receiver: zenoh.Session, key: str, payload: bytes = b"x" * 64,
-               count: int = 20) -> int:
-    inbox = Inbox()
-    receiver.declare_subscriber(key, inbox)
-    time.sleep(0.3)  # let the subscriber declaration cross the link (if there is one)
+def linked(session: zenoh.Session, timeout: float) -> bool:
+    return poll(lambda: bool(list(session.info.peers_zid())), timeout, every=0.05)
+
+
+def send(publisher: zenoh.Publisher, payload: bytes, count: int = COUNT) -> None:
     for _ in range(count):
-        sender.put(key, payload)
+        publisher.put(payload)
         time.sleep(0.02)
-    time.sleep(0.5)
-    return len(inbox)
+
+
+def deliveries(sender: zenoh.Session, receiver: zenoh.Session, key: str, payload: bytes = PAYLOAD,
+               count: int = COUNT) -> int:
+    """For an allowed flow: how many of `count` puts arrive. Waits (up to DEADLINE_S) until the sender's
+    publisher sees the receiver's subscriber, only then puts, then waits (up to DEADLINE_S) for all."""
+    inbox = Inbox()
+    with ExitStack() as stack:
+        sub = receiver.declare_subscriber(key, inbox)
+        stack.callback(sub.undeclare)
+        pub = sender.declare_publisher(key)
+        stack.callback(pub.undeclare)
+        assert poll(lambda: pub.matching_status.matching, DEADLINE_S), \
+            f"the publisher on {key} never saw the subscriber within {DEADLINE_S} s"
+        send(pub, payload, count)
+        poll(lambda: inbox.count(payload) >= count, DEADLINE_S)
+        return inbox.count(payload)
+
+
+def denied_deliveries(receiver: zenoh.Session, denied: tuple[zenoh.Session, str, bytes],
+                      control: tuple[zenoh.Session, str, bytes], count: int = COUNT) -> int:
+    """How many of `count` denied puts (sender, key, payload) reach `receiver`, measured so that a slow
+    session cannot produce the 0: the denied key's subscriber is declared first, then an allowed
+    control flow (sender, key, payload) into the same receiver is shown to deliver all its puts (the
+    link and the receiver's declarations are through); then the denied puts are sent, then `count` more
+    control puts that must all arrive too, and after them the denied ones get OBSERVE_S more."""
+    d_sender, d_key, d_payload = denied
+    c_sender, c_key, c_payload = control
+    assert d_payload != c_payload
+    inbox = Inbox()
+    with ExitStack() as stack:
+        for key in dict.fromkeys([d_key, c_key]):  # one subscriber per key, the denied key's first
+            sub = receiver.declare_subscriber(key, inbox)
+            stack.callback(sub.undeclare)
+        d_pub = d_sender.declare_publisher(d_key)
+        stack.callback(d_pub.undeclare)
+        c_pub = c_sender.declare_publisher(c_key)
+        stack.callback(c_pub.undeclare)
+        assert poll(lambda: c_pub.matching_status.matching, DEADLINE_S), \
+            f"control: the publisher on {c_key} never saw the subscriber within {DEADLINE_S} s"
+        send(c_pub, c_payload, count)
+        assert poll(lambda: inbox.count(c_payload) >= count, DEADLINE_S), \
+            f"control: {inbox.count(c_payload)}/{count} allowed puts on {c_key} arrived"
+        send(d_pub, d_payload, count)
+        send(c_pub, c_payload, count)
+        assert poll(lambda: inbox.count(c_payload) >= 2 * count, DEADLINE_S), \
+            f"control: {inbox.count(c_payload)}/{2 * count} allowed puts on {c_key} arrived"
+        time.sleep(OBSERVE_S)
+        return inbox.count(d_payload)
 
 
 def aerial_conf(certs, name="acl_aerial.json5", port=None) -> tuple[zenoh.Config, int]:
@@ -164,9 +222,29 @@ def test_rejected_links_deliver_nothing(certs, case):
         "cert_from_other_ca": lambda: master_conf(port, good / "ca.crt", rogue / "master.crt",
                                                   rogue / "master.key"),
     }[case]()
-    with sessions(a_conf, m_conf) as (aerial, master):
-        assert not linked(master, SETTLE_S) and not linked(aerial, 0.1)
-        assert deliveries(master, aerial, CMD) == 0
+    with ExitStack() as stack:
+        aerial = zenoh.open(a_conf)
+        stack.callback(aerial.close)
+        inbox = Inbox()
+        sub = aerial.declare_subscriber(CMD, inbox)
+        stack.callback(sub.undeclare)
+        rejected = zenoh.open(m_conf)
+        stack.callback(rejected.close)
+        assert not linked(rejected, SETTLE_S) and not linked(aerial, 0.1)
+        pub = rejected.declare_publisher(CMD)
+        stack.callback(pub.undeclare)
+        send(pub, DENIED)
+        # control: meanwhile the same listener and subscriber accept a correctly authenticated master
+        master = zenoh.open(master_conf(port, good / "ca.crt", good / "master.crt", good / "master.key"))
+        stack.callback(master.close)
+        assert linked(master, DEADLINE_S), "control: the correct master never linked to the aerial"
+        assert deliveries(master, aerial, CMD) == COUNT
+        send(pub, DENIED)
+        time.sleep(OBSERVE_S)
+        # the rejected session never got a link, however long this took
+        assert not list(rejected.info.peers_zid())
+        assert [str(z) for z in aerial.info.peers_zid()] == [str(master.info.zid())]
+        assert inbox.count(DENIED) == 0
 
 
 def test_valid_certificate_of_the_wrong_role_cannot_command(certs):
@@ -174,9 +252,10 @@ def test_valid_certificate_of_the_wrong_role_cannot_command(certs):
     a_conf, port = aerial_conf(certs)
     # the router's certificate is signed by the right CA, so the TLS link comes up; the ACL denies it
     with sessions(a_conf, master_conf(port, good / "ca.crt", good / "router.crt", good / "router.key")) as (
-            aerial, intruder):
-        assert linked(intruder, 10.0)
-        assert deliveries(intruder, aerial, CMD) == 0
+            aerial, intruder), zenoh.open(master_conf(port, good / "ca.crt", good / "master.crt",
+                                                      good / "master.key")) as master:
+        assert linked(intruder, DEADLINE_S) and linked(master, DEADLINE_S)
+        assert denied_deliveries(aerial, (intruder, CMD, DENIED), control=(master, CMD, PAYLOAD)) == 0
 
 
 def test_master_cannot_put_feedback_but_can_command(certs):
@@ -184,10 +263,11 @@ def test_master_cannot_put_feedback_but_can_command(certs):
     a_conf, port = aerial_conf(certs)
     with sessions(a_conf, master_conf(port, good / "ca.crt", good / "master.crt", good / "master.key")) as (
             aerial, master):
-        assert linked(master, 10.0)
-        assert deliveries(master, aerial, FEEDBACK) == 0
-        assert deliveries(master, aerial, "omniteleop/v1/other/key") == 0
-        assert deliveries(master, aerial, CMD) == 20
+        assert linked(master, DEADLINE_S)
+        assert deliveries(master, aerial, CMD) == COUNT
+        assert denied_deliveries(aerial, (master, FEEDBACK, DENIED), control=(master, CMD, PAYLOAD)) == 0
+        assert denied_deliveries(aerial, (master, "omniteleop/v1/other/key", DENIED),
+                                 control=(master, CMD, PAYLOAD)) == 0
 
 
 def test_oversized_control_payload_is_dropped(certs):
@@ -195,14 +275,16 @@ def test_oversized_control_payload_is_dropped(certs):
     a_conf, port = aerial_conf(certs)
     with sessions(a_conf, master_conf(port, good / "ca.crt", good / "master.crt", good / "master.key")) as (
             aerial, master):
-        assert linked(master, 10.0)
-        assert deliveries(master, aerial, CMD, payload=b"x" * 4096) == 0
-        assert deliveries(master, aerial, CMD, payload=b"x" * 900) == 20
+        assert linked(master, DEADLINE_S)
+        assert deliveries(master, aerial, CMD, payload=b"y" * 900) == COUNT
+        assert denied_deliveries(aerial, (master, CMD, b"x" * 4096), control=(master, CMD, b"y" * 900)) == 0
 
 
 @contextmanager
-def routed(certs, master_role: str = "master") -> Iterator[tuple]:
-    """acl_router.json5 on 127.0.0.1 with two mTLS clients: (master-side session, aerial session)."""
+def routed(certs, *client_roles: str) -> Iterator[tuple]:
+    """acl_router.json5 on 127.0.0.1, the aerial station as an mTLS client, and one master-side mTLS
+    client (mtls_client_master.json5) per role in `client_roles`, presenting that role's certificate:
+    yields (aerial, *clients)."""
     good = certs["good"]
     port = free_port()
     router_conf = load("acl_router.json5", listen__endpoints=[f"tls/127.0.0.1:{port}"],
@@ -217,19 +299,23 @@ def routed(certs, master_role: str = "master") -> Iterator[tuple]:
         stack.callback(router.close)
         aerial = zenoh.open(client("mtls_client_aerial.json5", "aerial"))
         stack.callback(aerial.close)
-        master = zenoh.open(client("mtls_client_master.json5", master_role))
-        stack.callback(master.close)
-        yield master, aerial
+        clients = []
+        for role in client_roles:
+            clients.append(zenoh.open(client("mtls_client_master.json5", role)))
+            stack.callback(clients[-1].close)
+        yield aerial, *clients
 
 
 def test_router_mtls_acl_delivers_commands_and_feedback(certs):
-    with routed(certs) as (master, aerial):
-        assert deliveries(master, aerial, CMD) == 20
-        assert deliveries(aerial, master, FEEDBACK) == 20
-        assert deliveries(master, aerial, FEEDBACK) == 0  # master may not forge feedback
-        assert deliveries(master, aerial, CMD, payload=b"x" * 4096) == 0  # size limit at the router
+    with routed(certs, "master") as (aerial, master):
+        assert deliveries(master, aerial, CMD) == COUNT
+        assert deliveries(aerial, master, FEEDBACK) == COUNT
+        # master may not forge feedback
+        assert denied_deliveries(aerial, (master, FEEDBACK, DENIED), control=(master, CMD, PAYLOAD)) == 0
+        # size limit at the router
+        assert denied_deliveries(aerial, (master, CMD, b"x" * 4096), control=(master, CMD, b"y" * 900)) == 0
 
 
 def test_router_denies_commands_from_a_valid_certificate_of_another_role(certs):
-    with routed(certs, master_role="router") as (intruder, aerial):
-        assert deliveries(intruder, aerial, CMD) == 0
+    with routed(certs, "router", "master") as (aerial, intruder, master):
+        assert denied_deliveries(aerial, (intruder, CMD, DENIED), control=(master, CMD, PAYLOAD)) == 0
