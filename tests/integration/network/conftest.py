@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 import sys
 
@@ -29,8 +30,12 @@ def start_echo(net: Network, host: str = "b", port: int = ECHO_PORT) -> subproce
 
 
 def udp_ping(net: Network, dest: str, *, src: str = "a", count: int = 100, interval: float = 0.01,
-             size: int = 64, wait: float = 0.5, port: int = ECHO_PORT) -> dict:
-    """Run the probe client in `src` against `dest` (an address) and return its JSON result."""
+             size: int = 64, wait: float = 2.0, port: int = ECHO_PORT) -> dict:
+    """Run the probe client in `src` against `dest` (an address) and return its JSON result.
+
+    The probe returns as soon as every probe is echoed, so the long default `wait` only costs time
+    when echoes are missing; it lets an exact `received == count` survive a stalled process (pass a
+    shorter wait where losses are expected and the count is not checked exactly)."""
     args = [*PROBE, "ping", "--host", dest, "--port", str(port), "--count", str(count),
             "--interval", str(interval), "--size", str(size), "--wait", str(wait)]
     return json.loads(getattr(net, src).run(args).stdout)
@@ -43,6 +48,11 @@ EARLY_TOL_MS = 2.0
 LATE_TOL_MS = 8.0
 
 
-def assert_mean_rtt(rtt_ms: list[float], expected_ms: float, late_tol_ms: float = LATE_TOL_MS) -> None:
-    mean = sum(rtt_ms) / len(rtt_ms)
-    assert -EARLY_TOL_MS < mean - expected_ms < late_tol_ms, f"mean RTT {mean:.2f} ms, expected {expected_ms}"
+def assert_median_rtt(rtt_ms: list[float], expected_ms: float, late_tol_ms: float = LATE_TOL_MS) -> None:
+    """The median RTT is the configured round trip to -2/+8 ms. The median, not the mean: one stall of
+    a process on the path (CPU starvation) delays a run of consecutive probes (those sent during it and
+    those in flight when it starts) by up to the stall length. That moves the mean by about stall x
+    stalled fraction, but the median only while fewer than half the probes are caught, so probe for
+    well over twice (stall + RTT): 60 probes at 10 ms cover a 200 ms stall at up to ~40 ms RTT."""
+    median = statistics.median(rtt_ms)
+    assert -EARLY_TOL_MS < median - expected_ms < late_tol_ms, f"median RTT {median:.2f} ms, expected {expected_ms}"

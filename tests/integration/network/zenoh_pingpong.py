@@ -5,8 +5,8 @@
 
 Peers with scouting off and explicit endpoints. `ping` waits until the path works (first echo), then
 sends `count` stamped messages open-loop at `interval` (200 Hz = the command rate) and prints JSON:
-sent, received, rtt_ms, seqs and recv_at (monotonic receipt time) per echoed message; it prints
-STREAMING when the timed stream starts.
+sent, received, rtt_ms, seqs, sent_at (monotonic send stamp) and recv_at (monotonic receipt time, taken
+in the subscriber callback) per echoed message; it prints STREAMING when the timed stream starts.
 
 `--congestion` picks zenoh's congestion control for both publishers. `drop` (the stations' control-stream
 QoS) may discard a message at the sender when the transmit queue has no free batch for 1 ms (zenoh's
@@ -58,12 +58,14 @@ def ping(args: argparse.Namespace) -> None:
     s = session(args.listen, args.connect, args.lease_ms)
     rtts: dict[int, float] = {}
     recv_at: dict[int, float] = {}
+    sent_at: dict[int, float] = {}
     got_any = threading.Event()
 
     def on_pong(sample: zenoh.Sample) -> None:
         seq, sent = _HDR.unpack_from(sample.payload.to_bytes())
         rtts.setdefault(seq, (time.monotonic() - sent) * 1000.0)
         recv_at.setdefault(seq, time.monotonic())
+        sent_at.setdefault(seq, sent)
         got_any.set()
 
     s.declare_subscriber(PONG, on_pong)
@@ -76,6 +78,7 @@ def ping(args: argparse.Namespace) -> None:
     time.sleep(0.2)
     rtts.clear()
     recv_at.clear()
+    sent_at.clear()
     print("STREAMING", flush=True)
     start = time.monotonic()
     for seq in range(args.count if ready else 0):
@@ -84,8 +87,10 @@ def ping(args: argparse.Namespace) -> None:
     time.sleep(args.wait)
     rtts.pop(0xFFFFFFFF, None)
     recv_at.pop(0xFFFFFFFF, None)
+    sent_at.pop(0xFFFFFFFF, None)
     print(json.dumps({"ready": ready, "sent": args.count, "received": len(rtts),
                       "rtt_ms": [rtts[k] for k in sorted(rtts)], "seqs": sorted(recv_at),
+                      "sent_at": [sent_at[k] for k in sorted(sent_at)],
                       "recv_at": [recv_at[k] for k in sorted(recv_at)]}), flush=True)
     s.close()
 
