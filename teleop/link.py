@@ -119,6 +119,7 @@ class ZenohLink(_LinkBase):
             transport.subscribe(self._keys[s], self._make_callback(s))
         self.peer_role = peer_role
         self.presence = transport.presence()
+        self._control_in = tuple(s for s in inbound if s in CONTROL_STREAMS)
 
     def _make_callback(self, stream: str) -> Callable[[Any], None]:
         box = self._inboxes[stream]
@@ -152,7 +153,14 @@ class ZenohLink(_LinkBase):
         return True
 
     def peer_alive(self) -> bool | None:
-        return self.presence.is_alive(self.peer_role)
+        """The peer's liveliness token, or (see :meth:`Presence.alive_or_heard`) a valid control message
+        from the peer accepted after the token went missing."""
+        last = None
+        for s in self._control_in:
+            item = self._inboxes[s].peek()
+            if item is not None and (last is None or item.t_recv_ns > last):
+                last = item.t_recv_ns
+        return self.presence.alive_or_heard(self.peer_role, last)
 
     def close(self) -> None:
         self.transport.close()

@@ -125,6 +125,19 @@ class Presence:
     def is_alive(self, role: str) -> bool:
         return self._alive.get(role, False)
 
+    def alive_or_heard(self, role: str, last_rx_ns: int | None) -> bool:
+        """``role``'s token exists, or a message from it arrived (monotonic ``last_rx_ns``) after the token
+        was last seen gone, or when no token was ever seen. A token's absence is evidence of death only
+        until the peer is heard again: over a best-effort (UDP) link zenoh does not retransmit
+        declarations, so after a reconnect the token can stay missing while the peer is up and sending
+        (docs/network.md: 1 of 6 reconnects after a 3 s cut at 5 % loss)."""
+        if self._alive.get(role, False):
+            return True
+        if last_rx_ns is None:
+            return False
+        gone_ns = self._changed_ns.get(role)
+        return gone_ns is None or last_rx_ns > gone_ns
+
     def changed_ns(self, role: str) -> int | None:
         """Monotonic time of the last change seen for ``role``."""
         return self._changed_ns.get(role)

@@ -9,8 +9,10 @@ import socket
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import pytest
+import zenoh
 
 from teleop.transport import Transport, ZenohConfig
 
@@ -55,3 +57,36 @@ def test_frozen_peer_is_dropped_by_lease_expiry():
     dt = _time_to_loss(signal.SIGSTOP)
     print(f"SIGSTOP -> liveliness lost after {dt * 1e3:.1f} ms (lease 1 s)")
     assert 0.5 <= dt < 2.5
+
+
+def test_a_link_whose_peer_token_went_missing_recovers_when_the_peer_is_heard():
+    """After a cut longer than the lease, zenoh over lossy UDP can re-open the session without the
+    peer's liveliness token (declarations are not retransmitted). The token's deletion stands for that
+    here: the aerial side then reports the master gone until a command arrives from it, and alive again
+    once one does (else a station would stay in HOLD, and a master's feedback at zero, for good)."""
+    from schemas import TwistCommand
+    from teleop.link import ZenohLink
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Transport(ZenohConfig(listen=(ep,), lease_s=1.0), "am9", "aerial") as ta, \
+            Transport(ZenohConfig(connect=(ep,), lease_s=1.0), "am9", "master") as tm:
+        aerial = ZenohLink(ta, "master", inbound=("twist",))
+        master = ZenohLink(tm, "aerial", inbound=("wrench",))
+        assert aerial.presence.wait("master", True, 20.0)
+        assert aerial.peer_alive() is True
+
+        def heard_within(timeout_s: float) -> bool:
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                master.send("twist", TwistCommand(engaged=False), time.monotonic_ns())
+                time.sleep(0.02)
+                if aerial.peer_alive():
+                    return True
+            return False
+
+        assert heard_within(5.0)  # a command arrives (the token is there too)
+        t_gone = time.monotonic_ns()
+        aerial.presence.on_sample(SimpleNamespace(key_expr=ta.keys.alive("master"), kind=zenoh.SampleKind.DELETE))
+        assert aerial.presence.changed_ns("master") >= t_gone
+        assert aerial.peer_alive() is False  # nothing heard since the token went: gone
+        assert heard_within(5.0)  # the next command proves it alive
