@@ -28,6 +28,15 @@ def _generic(data):
     return codec._decode(env, data, None, None)
 
 
+def _both_env(env):
+    """:func:`_both` on the envelope ``env`` packed (skipped when msgpack cannot pack the drawn values)."""
+    try:
+        raw = msgpack.packb(env, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return
+    _both(raw)
+
+
 def _both(data):
     try:
         want = _generic(data)
@@ -64,11 +73,7 @@ def test_one_wrong_field_agrees(msg, data):
     env = msgpack.unpackb(encode(msg))
     field = data.draw(st.sampled_from(sorted(env["body"])))
     env["body"][field] = data.draw(values)
-    try:
-        raw = msgpack.packb(env, use_bin_type=True)
-    except (OverflowError, TypeError, ValueError):
-        return
-    _both(raw)
+    _both_env(env)
 
 
 @FAST
@@ -76,11 +81,7 @@ def test_one_wrong_field_agrees(msg, data):
 def test_wrong_stamp_agrees(msg, i, value):
     env = msgpack.unpackb(encode(msg))
     env["stamp"][i] = value
-    try:
-        raw = msgpack.packb(env, use_bin_type=True)
-    except (OverflowError, TypeError, ValueError):
-        return
-    _both(raw)
+    _both_env(env)
 
 
 @FAST
@@ -124,11 +125,7 @@ def test_one_wrong_envelope_entry_agrees(msg, key, data):
     env[key] = data.draw(values | st.sampled_from([list(MESSAGE_TYPES), [1, 0], [2, 0], [1, 99], {}]) | st.text())
     if key == "type" and data.draw(st.booleans()):
         env[key] = data.draw(st.sampled_from(list(MESSAGE_TYPES)))  # a valid type with another type's body
-    try:
-        raw = msgpack.packb(env, use_bin_type=True)
-    except (OverflowError, TypeError, ValueError):
-        return
-    _both(raw)
+    _both_env(env)
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
