@@ -155,6 +155,8 @@ class ZenohLink(_LinkBase):
     def peer_alive(self) -> bool | None:
         """The peer's liveliness token, or (see :meth:`Presence.alive_or_heard`) a valid control message
         from the peer accepted after the token went missing."""
+        if self.presence.is_alive(self.peer_role):  # the common case, several times per 1 kHz tick
+            return True
         last = None
         for s in self._control_in:
             item = self._inboxes[s].peek()
