@@ -118,16 +118,24 @@ def send(publisher: zenoh.Publisher, payload: bytes, count: int = COUNT) -> None
         time.sleep(0.02)
 
 
+def _subscribe(stack: ExitStack, session: zenoh.Session, key: str, inbox: Inbox) -> None:
+    stack.callback(session.declare_subscriber(key, inbox).undeclare)
+
+
+def _publisher(stack: ExitStack, session: zenoh.Session, key: str) -> zenoh.Publisher:
+    pub = session.declare_publisher(key)
+    stack.callback(pub.undeclare)
+    return pub
+
+
 def deliveries(sender: zenoh.Session, receiver: zenoh.Session, key: str, payload: bytes = PAYLOAD,
                count: int = COUNT) -> int:
     """For an allowed flow: how many of `count` puts arrive. Waits (up to DEADLINE_S) until the sender's
     publisher sees the receiver's subscriber, only then puts, then waits (up to DEADLINE_S) for all."""
     inbox = Inbox()
     with ExitStack() as stack:
-        sub = receiver.declare_subscriber(key, inbox)
-        stack.callback(sub.undeclare)
-        pub = sender.declare_publisher(key)
-        stack.callback(pub.undeclare)
+        _subscribe(stack, receiver, key, inbox)
+        pub = _publisher(stack, sender, key)
         assert poll(lambda: pub.matching_status.matching, DEADLINE_S), \
             f"the publisher on {key} never saw the subscriber within {DEADLINE_S} s"
         send(pub, payload, count)
@@ -148,12 +156,9 @@ def denied_deliveries(receiver: zenoh.Session, denied: tuple[zenoh.Session, str,
     inbox = Inbox()
     with ExitStack() as stack:
         for key in dict.fromkeys([d_key, c_key]):  # one subscriber per key, the denied key's first
-            sub = receiver.declare_subscriber(key, inbox)
-            stack.callback(sub.undeclare)
-        d_pub = d_sender.declare_publisher(d_key)
-        stack.callback(d_pub.undeclare)
-        c_pub = c_sender.declare_publisher(c_key)
-        stack.callback(c_pub.undeclare)
+            _subscribe(stack, receiver, key, inbox)
+        d_pub = _publisher(stack, d_sender, d_key)
+        c_pub = _publisher(stack, c_sender, c_key)
         assert poll(lambda: c_pub.matching_status.matching, DEADLINE_S), \
             f"control: the publisher on {c_key} never saw the subscriber within {DEADLINE_S} s"
         send(c_pub, c_payload, count)
