@@ -117,6 +117,8 @@ def run_demo(*, out: str | None = None, scenario: str = "push_and_slide", operat
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     print(f"teleop demo: output folder {out_dir}/ ; stations on {ep}", flush=True)
+    # compile the numba kernels once here (first run after an install), not in both stations at once
+    subprocess.run([sys.executable, "-m", "sim_backend.precompile"], check=False)
     aerial = _spawn(["aerial_station.cli", "--backend", "sim", "--scenario", scenario, "--vehicle-id", vehicle_id,
                      "--listen", ep, "--record", str(out_dir / "aerial.mcap"), *(extra_aerial or [])],
                     out_dir / "aerial.log")

@@ -1,0 +1,41 @@
+"""``teleop precompile``: compile (or load) every numerical kernel once, into numba's on-disk cache.
+
+The kernels (``teleop.jit.kernel``) compile on first use and are cached next to their sources, or under
+``NUMBA_CACHE_DIR``. A fresh install would otherwise compile inside whichever station starts first,
+and two stations started together would both compile. Building the in-process lockstep runs every
+class's constructor (each calls its kernels once) and a few ticks of the closed loop, so afterwards a
+station only loads cached machine code. ``teleop demo`` and the test suite call :func:`precompile`
+first; deploy/README.md tells operators to run ``teleop precompile`` once after installing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def precompile(ticks: int = 20) -> float:
+    """Build the lockstep closed loop (default scenario) and run ``ticks`` 1 kHz ticks; returns seconds taken."""
+    t0 = time.perf_counter()
+    from sim_backend.lockstep import build_lockstep
+
+    ls = build_lockstep("push_and_slide", "push_and_slide")
+    ls.record_truth = False
+    for _ in range(ticks):
+        ls.tick()
+    return time.perf_counter() - t0
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    dt = precompile()
+    print(f"teleop precompile: kernels compiled or loaded from the cache in {dt:.2f} s")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("precompile", help="compile the numerical kernels into the on-disk cache")
+    p.set_defaults(func=_cmd)
+
+
+if __name__ == "__main__":
+    raise SystemExit(_cmd(argparse.Namespace()))

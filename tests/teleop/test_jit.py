@@ -1,0 +1,50 @@
+"""teleop.jit: the kernel cache is keyed on every kernel module's source, not only the caller's file
+(numba's own key), so an edited or upgraded callee can never leave stale machine code behind."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from teleop import jit
+
+ROOT = Path(jit.__file__).resolve().parents[1]
+
+
+def _copy_tree(tmp_path: Path) -> Path:
+    for pkg in jit._PACKAGES:
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    return tmp_path
+
+
+def test_fingerprint_changes_with_any_kernel_module_and_only_with_those(tmp_path):
+    root = _copy_tree(tmp_path)
+    base = jit.kernel_fingerprint(root)
+    assert base == jit.kernel_fingerprint(root)  # deterministic
+    assert base == jit.kernel_fingerprint(ROOT)  # the same sources anywhere give the same key
+
+    callee = root / "master_station" / "so3_kernels.py"  # called by master_station/core_kernels.py
+    text = callee.read_text()
+    callee.write_text(text + "\n# edited\n")
+    assert jit.kernel_fingerprint(root) != base
+    callee.write_text(text)
+    assert jit.kernel_fingerprint(root) == base
+
+    plain = root / "teleop" / "inbox.py"  # no kernels: editing it must not throw the cache away
+    assert jit._MARK not in plain.read_bytes()
+    plain.write_text(plain.read_text() + "\n# edited\n")
+    assert jit.kernel_fingerprint(root) == base
+
+    (root / "teleop" / "jit.py").write_text((root / "teleop" / "jit.py").read_text() + "\n# edited\n")
+    assert jit.kernel_fingerprint(root) != base  # the compile options are part of the key
+
+
+def test_project_kernels_cache_under_the_fingerprinted_directory():
+    from aerial_station import qp_dense
+
+    kernels = [v for v in vars(qp_dense).values() if hasattr(v, "_cache") and hasattr(v, "py_func")]
+    assert kernels
+    for k in kernels:
+        assert Path(k._cache.cache_path).is_relative_to(jit.CACHE_DIR)
+    assert jit.CACHE_DIR.name == jit.kernel_fingerprint()
+
