@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from aerial_station import core_kernels as ck
 from aerial_station.vehicle import VehicleParams, rotor_geometry
 from teleop.lie import hat
 
@@ -33,19 +34,26 @@ class Allocation:
         self.vehicle = vehicle
         self.n_rotors = vehicle.n_rotors
         self.B = allocation_matrix(vehicle)
-        self.B_pinv = np.linalg.pinv(self.B)
+        self.B_pinv = np.ascontiguousarray(np.linalg.pinv(self.B))
         # B^+ reshaped so that B_pinv_rotors[i] = E_i B^+ (2 x 6)
         self.B_pinv_rotors = self.B_pinv.reshape(self.n_rotors, 2, 6)
         self._planar = np.zeros(2 * self.n_rotors)
+        self._pl = np.zeros(2 * self.n_rotors)
+        self.wrench_to_rotors(np.zeros(6))  # warm-up: compile or load the kernel now, not in the loop
 
     def planar_thrusts(self, w_body: np.ndarray) -> np.ndarray:
         """[T_1; ...; T_nr] = B^+ w as an (n_r, 2) array (eq. 3)."""
         return (self.B_pinv @ w_body).reshape(self.n_rotors, 2)
 
     def wrench_to_rotors(self, w_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Body wrench -> (thrust magnitudes (n_r,), tilt angles (n_r,)), theta = atan2(T_s, T_c)."""
-        T = self.planar_thrusts(w_body)
-        return np.hypot(T[:, 0], T[:, 1]), np.arctan2(T[:, 1], T[:, 0])
+        """Body wrench -> (thrust magnitudes (n_r,), tilt angles (n_r,)), theta = atan2(T_s, T_c).
+
+        The kernel :func:`aerial_station.core_kernels.wrench_to_rotors_into` (the core's fused kernel
+        allocates with the same functions); returns new arrays."""
+        out = np.empty((2, self.n_rotors))
+        if not ck.wrench_to_rotors_into(self.B_pinv, np.ascontiguousarray(w_body, dtype=float), self._pl, out):
+            raise ValueError("Allocation.wrench_to_rotors: expected a 6-vector wrench")
+        return out[0], out[1]
 
     def rotors_to_wrench(self, thrust: np.ndarray, tilt: np.ndarray) -> np.ndarray:
         """(thrust, tilt) -> body wrench [f_B1; tau_B1] = B [T cos(theta); T sin(theta)]."""

@@ -7,6 +7,12 @@
 The command wrench reuses w0 and G from this period's controller evaluation, so the thrust change the
 saturation filter reasoned about (dT_i = dt A_i jerk) is exactly the one commanded.
 
+Everything but the saturation filter runs in two numba kernels of :mod:`aerial_station.core_kernels`
+(``pre_step`` up to jerk_nom, ``post_step`` from the feedback on), on one flat workspace of which the
+classes' state arrays (``desired``, ``ctrl``, ``inter``, ``fb``) and the outputs are views; they call the
+same kernel functions when used on their own. The kernels are compiled for C-contiguous float64 inputs
+and never recompile in the loop: other inputs are converted first (a copy, only then).
+
 Command convention: ``xi_c = [v_c (W); Omega_c (desired body frame)]``, as in the paper; stations
 holding a world-frame angular rate use :meth:`AerialCore.twist_world_to_core`.
 Not engaged -> xi_c := 0, zero feedback (the desired pose is held); a rising edge of ``engaged``
@@ -18,11 +24,11 @@ actuator command (or hover at level attitude before the first good period), zero
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from aerial_station import core_kernels as ck
 from aerial_station.allocation import Allocation
 from aerial_station.controller import Controller
 from aerial_station.dob import WrenchObserver
@@ -62,44 +68,81 @@ class CoreOutput:
     diag: Diagnostics
 
 
+def _as_float_arrays(*xs):
+    """C-contiguous float64 copies (the layout the fused kernels are compiled for)."""
+    return tuple(np.array(x, dtype=np.float64, order="C") for x in xs)
+
+
 class AerialCore:
     def __init__(self, vehicle: VehicleParams, params: AerialCoreParams | None = None):
         self.params = p = params or AerialCoreParams()
         self.vehicle = vehicle
         self.dt = p.dt
+        n = vehicle.n_rotors
+        # one flat workspace for everything the fused kernels read or write (layout: core_kernels.W_*)
+        self._ws = ws = np.zeros(ck.workspace_size(n))
         self.alloc = Allocation(vehicle)
-        self.ctrl = Controller(vehicle, p.controller)
-        self.inter = InteractionFilter(dataclasses.replace(p.interaction, solver=p.solver))
+        self.ctrl = Controller(vehicle, p.controller, buffer=ws[ck.W_CX : ck.W_Z])
+        self.inter = InteractionFilter(dataclasses.replace(p.interaction, solver=p.solver), buffer=ws[ck.W_Z : ck.W_FB])
         sat_params = dataclasses.replace(p.saturation, solver=p.solver, dt=p.dt)
-        self.sat = SaturationFilter(sat_params, vehicle.n_rotors)
+        self.sat = SaturationFilter(sat_params, n)
         self._T_max_filter = vehicle.T_max - sat_params.T_margin  # threshold with safety margin (Sec. V.F)
         if self._T_max_filter <= 0:
             raise ValueError("saturation.T_margin must be smaller than the vehicle's T_max")
-        self.fb = FeedbackFilter(p.feedback_gains)
+        self.fb = FeedbackFilter(p.feedback_gains, buffer=ws[ck.W_FB : ck.W_ROWS].reshape(6, 6))
         self.dob = WrenchObserver(vehicle, p.dob)
-        self.desired = DesiredState()
-        n = vehicle.n_rotors
-        # B^+ [G | w0 | w] in one matmul: columns [A_i (eq. 4) | b_i | T_i], as (n_r, 2, .) views
-        self._ABT = np.zeros((2 * n, 8))
-        self.A = self._ABT[:, :6].reshape(n, 2, 6)
-        self.b = self._ABT[:, 6].reshape(n, 2)
-        self.T = self._ABT[:, 7].reshape(n, 2)
-        self.jerk_nom = np.zeros(6)
-        self._fallback_jerk = np.zeros(6)
-        self._xi_c = np.zeros(6)
-        self._w_cmd = np.zeros(6)
-        self._w_applied = np.zeros(6)
+        self.desired = DesiredState(buffer=ws[ck.W_DX : ck.W_CX])
+        sp = p.saturation
+        ws[ck.W_PRM : ck.W_DX] = np.concatenate([
+            self.ctrl.prm, self.inter._prm, self.fb._prm,
+            [p.dt, sp.T_c1, sp.T_c2, vehicle.T_max, vehicle.T_min, float(p.clip_thrust)]])
+        if self.alloc.B_pinv.shape != (2 * n, 6):  # the kernels do not bounds-check
+            raise ValueError("allocation pseudo-inverse must be (2 n_r, 6)")
+        o = ck.W_N
+        ws[o : o + 12 * n] = self.alloc.B_pinv.ravel()
+        # E_i B^+ [G | w0 | w]: A_i (eq. 4) (n_r, 2, 6), b_i (n_r, 2), T_i (n_r, 2); then a B^+ w scratch
+        self._maps = ws[o + 12 * n : o + 30 * n]
+        self.A = self._maps[: 12 * n].reshape(n, 2, 6)
+        self.b = self._maps[12 * n : 14 * n].reshape(n, 2)
+        self.T = self._maps[14 * n : 16 * n].reshape(n, 2)
+        self._thrust_tilt = ws[o + 30 * n : o + 32 * n].reshape(2, n)  # rows: thrust, tilt
+        self._rows = ws[ck.W_ROWS : ck.W_N].reshape(ck.N_ROWS, 6)  # the core's 6-vectors (core_kernels.ROW_*)
+        self._xi_c = self._rows[ck.ROW_XI_C]
+        self.jerk_nom = self._rows[ck.ROW_JERK_NOM]
+        self._w_cmd = self._rows[ck.ROW_W_CMD]
+        self._w_applied = self._rows[ck.ROW_W_APPLIED]
+        self._fallback_jerk = self._rows[ck.ROW_FALLBACK]
         # views of the controller's errors and of stage 1's slack
         self.diag = Diagnostics(e_p=self.ctrl.e_p, e_R=self.ctrl.e_R, slack=self.inter.slack)
-        hover = self.alloc.wrench_to_rotors(np.array([0.0, 0.0, vehicle.mass * GRAVITY, 0.0, 0.0, 0.0]))
-        self._thrust_tilt = np.array(hover)  # rows: thrust, tilt (one write per period)
+        self._thrust_tilt[:] = self.alloc.wrench_to_rotors(np.array([0.0, 0.0, vehicle.mass * GRAVITY, 0, 0, 0]))
         self.out = CoreOutput(
-            thrust=self._thrust_tilt[0], tilt=self._thrust_tilt[1], wrench_body=np.zeros(6),
-            feedback_body=np.zeros(6), feedback_world=np.zeros(6), filter_feedback=self.fb.out,
-            diag=self.diag,
+            thrust=self._thrust_tilt[0], tilt=self._thrust_tilt[1], wrench_body=self._rows[ck.ROW_WRENCH],
+            feedback_body=self._rows[ck.ROW_FB_BODY], feedback_world=self._rows[ck.ROW_FB_WORLD],
+            filter_feedback=self.fb.out, diag=self.diag,
         )
+        if not p.interaction_filter_enabled:
+            self._stage1 = ck.STAGE1_OFF
+            self.diag.interaction_status = "disabled"
+        else:
+            self._stage1 = ck.STAGE1_CLOSED_FORM if p.solver == "fast" else ck.STAGE1_GIVEN
+        self._sat_on = p.saturation_filter_enabled
+        if not self._sat_on:
+            self.diag.saturation_status = "disabled"
+        self._fb_sel = {"none": ck.FB_ZERO, "filter": ck.FB_FILTER, "dob": ck.FB_KEEP}[p.feedback]
+        self._warm_up()
         self._anchored = False
         self._engaged_prev = False
+
+    def _warm_up(self) -> None:
+        """Compile (or load from the cache) both fused kernels on a copy of the workspace, then forbid further
+        compilation: an input of another dtype or layout raises TypeError and is converted (see step),
+        rather than compiling a new specialisation inside a control period."""
+        z3, R0, ws = np.zeros(3), np.eye(3), self._ws.copy()
+        ck.pre_step(z3, z3, R0, z3, np.zeros(6), True, ck.STAGE1_CLOSED_FORM, ws)
+        ck.post_step(R0, np.zeros(6), ck.STAGE1_CLOSED_FORM, ck.FB_FILTER, ws)
+        for k in (ck.pre_step, ck.post_step):
+            if hasattr(k, "disable_compile"):  # absent with NUMBA_DISABLE_JIT=1
+                k.disable_compile()
 
     # -- state -------------------------------------------------------------------------------------
     def reset(self, p, R: np.ndarray | None = None) -> None:
@@ -130,91 +173,73 @@ class AerialCore:
 
     # -- one period --------------------------------------------------------------------------------
     def step(self, p, v, R, omega, xi_c, engaged: bool = True) -> CoreOutput:
-        d, o = self.diag, self.out
-        s = sum(p.tolist()) + sum(v.tolist()) + sum(R.ravel().tolist()) + sum(omega.tolist())
-        if not math.isfinite(s + sum(xi_c.tolist())):  # NaN/inf anywhere (or overflow) -> reject
-            return self._reject()
+        d, o, ds, ws = self.diag, self.out, self.desired, self._ws
+        engaged = bool(engaged)
+        st1 = self._stage1
+        if st1 == ck.STAGE1_GIVEN or not self._anchored or (engaged and not self._engaged_prev):
+            # rare path (first period, engage edge) and the qpsolvers path: check the inputs before anything
+            # changes, then anchor, then solve stage 1 through qpsolvers
+            p, v, R, omega, xi_c = _as_float_arrays(p, v, R, omega, xi_c)
+            code = ck.pre_step(p, v, R, omega, xi_c, engaged, -1, ws)
+            if code <= 0:
+                return self._bad_input(code)
+            if not self._anchored:
+                self.reset(p, R)
+            elif engaged and not self._engaged_prev:  # fresh engage: re-anchor the desired pose only; the
+                self.anchor(p, R)  # integrals carry the model mismatch, zeroing them makes the vehicle sag
+            if st1 == ck.STAGE1_GIVEN:  # stage 1 (eq. 13-21) through qpsolvers: xi_1* lands in inter.xi
+                self._xi_c[:] = xi_c if engaged else 0.0
+                r1 = self.inter.solve(self._xi_c, p, v, R, omega, ds.p_d, ds.R_d)
+                d.interaction_active, d.interaction_feasible = r1.active, r1.feasible
+                d.interaction_status = r1.status
+
+        # input check, stage 1 closed form, controller (w0, G), A_i, b_i, T_i (eq. 4), jerk_nom (eq. 22-23)
+        try:
+            code = ck.pre_step(p, v, R, omega, xi_c, engaged, st1, ws)
+        except TypeError:  # another dtype / memory layout than the compiled one: convert, never compile
+            p, v, R, omega, xi_c = _as_float_arrays(p, v, R, omega, xi_c)
+            code = ck.pre_step(p, v, R, omega, xi_c, engaged, st1, ws)
+        if code <= 0:
+            return self._bad_input(code)
         d.input_ok = True
-        if not self._anchored:
-            self.reset(p, R)
-        elif engaged and not self._engaged_prev:  # fresh engage: re-anchor the desired pose only; the
-            self.anchor(p, R)  # integrals carry the model mismatch, zeroing them makes the vehicle sag
-        self._engaged_prev = d.engaged = bool(engaged)
-        if engaged:
-            self._xi_c[:] = xi_c
-        else:
-            self._xi_c[:] = 0.0
-        xi_c = self._xi_c
-        ds, prm = self.desired, self.params
+        self._engaged_prev = d.engaged = engaged
+        if st1 == ck.STAGE1_CLOSED_FORM:
+            self.inter.result.active = d.interaction_active = code == 2
 
-        # stage 1: interaction filter (eq. 13-21)
-        if prm.interaction_filter_enabled:
-            r1 = self.inter.solve(xi_c, p, v, R, omega, ds.p_d, ds.R_d)
-            xi_1 = r1.xi
-            d.interaction_active, d.interaction_feasible = r1.active, r1.feasible
-            d.interaction_status = r1.status
-            if d.slack is not r1.slack:
-                d.slack[:] = r1.slack
-        else:
-            xi_1 = xi_c
-            d.interaction_active, d.interaction_feasible, d.interaction_status = False, True, "disabled"
-            d.slack[:] = 0.0
-
-        # controller at the current desired state: w0, G (eq. 2) and A_i, b_i (eq. 4), T_i = A_i dxi_e + b_i
-        xd, dxd = ds.xi_d, ds.dxi_d
-        self.ctrl.compute(p, v, R, omega, ds.p_d, xd[:3], ds.R_d, xd[3:], dxd[:3], dxd[3:])
-        G, w0 = self.ctrl.G, self.ctrl.w0
-        np.matmul(self.alloc.B_pinv, self.ctrl.Gw, out=self._ABT)
-
-        # stage 2: saturation filter (eq. 22-28); nominal jerk (eq. 22-23) as in nominal_jerk()
-        sp = prm.saturation
-        c1, c2 = sp.T_c1, sp.T_c2
-        self.jerk_nom[:] = [((a - e) / c1 - de) / c2
-                            for a, e, de in zip(xi_1.tolist(), xd.tolist(), dxd.tolist(), strict=True)]
-        if prm.saturation_filter_enabled:
+        # stage 2: saturation filter (eq. 24-28)
+        if self._sat_on:
             r2 = self.sat.solve(self.jerk_nom, self.A, self.T, self._T_max_filter)
             jerk_2 = r2.jerk
             if not r2.feasible:  # fallback: desired accel -> 0 (zero jerk if that is not finite)
-                np.divide(dxd, -c2, out=self._fallback_jerk)
+                np.divide(ds.dxi_d, -self.params.saturation.T_c2, out=self._fallback_jerk)
                 if np.all(np.isfinite(self._fallback_jerk)):
                     jerk_2[:] = self._fallback_jerk
-            d.saturation_active, d.saturation_feasible = r2.active, r2.feasible
-            d.saturation_status = r2.status
+            d.saturation_active, d.saturation_feasible, d.saturation_status = r2.active, r2.feasible, r2.status
         else:
             jerk_2 = self.jerk_nom
-            d.saturation_active, d.saturation_feasible, d.saturation_status = False, True, "disabled"
 
-        # feedback (eq. 29-31), computed before the desired state moves
-        fb = self.fb.compute(G, R, xi_1, xi_c, jerk_2, self.jerk_nom)
-        self.dob.update(v, R, omega, self._w_applied, self.dt) if prm.feedback == "dob" else None
-        if not engaged or prm.feedback == "none":
-            o.feedback_body[:] = 0.0
-            o.feedback_world[:] = 0.0
-        elif prm.feedback == "filter":
-            o.feedback_body[:] = fb.total_body
-            o.feedback_world[:] = fb.total_world
-        else:
+        # feedback (eq. 29-31), integrate T_d, xi_d, dxi_d, command w = w0 + G dxi_d (eq. 2), allocate (eq. 3)
+        if self._fb_sel == ck.FB_KEEP:  # the DOB runs engaged or not (its estimate must stay current)
+            self.dob.update(v, R, omega, self._w_applied, self.dt)
+        sel = self._fb_sel if engaged else ck.FB_ZERO
+        try:
+            margin = ck.post_step(R, jerk_2, st1, sel, ws)
+        except TypeError:
+            R, jerk_2 = _as_float_arrays(R, jerk_2)
+            margin = ck.post_step(R, jerk_2, st1, sel, ws)
+        ds.count_step()
+        if margin != margin:  # NaN: overflow / NaN reaching the allocation
+            return self._reject()
+        d.thrust_margin = margin
+        if sel == ck.FB_KEEP:
             o.feedback_body[:] = self.dob.feedback_body
             o.feedback_world[:] = self.dob.feedback_world
-
-        # integrate the desired state, then command w = w0 + G dxi_d (eq. 2) and allocate (eq. 3)
-        ds.step(jerk_2, self.dt)
-        w_cmd = self._w_cmd
-        np.matmul(G, ds.dxi_d, out=w_cmd)
-        w_cmd += w0
-        self.ctrl.integrate(self.dt)
-        pl = (self.alloc.B_pinv @ w_cmd).tolist()
-        if not math.isfinite(sum(pl)):  # overflow / NaN reaching the allocation
-            return self._reject()
-        thrust = [math.hypot(pl[k], pl[k + 1]) for k in range(0, len(pl), 2)]
-        T_max, T_min = self.vehicle.T_max, self.vehicle.T_min
-        d.thrust_margin = T_max - max(thrust)
-        if prm.clip_thrust:
-            thrust = [T_max if x > T_max else (T_min if x < T_min else x) for x in thrust]
-        self._thrust_tilt[:] = (thrust, [math.atan2(pl[k + 1], pl[k]) for k in range(0, len(pl), 2)])
-        o.wrench_body[:] = w_cmd
-        self._w_applied[:] = w_cmd
         return o
+
+    def _bad_input(self, code: int) -> CoreOutput:
+        if code < 0:
+            raise ValueError("AerialCore.step: expected p, v, omega (3,), R (3, 3) and xi_c (6,)")
+        return self._reject()
 
     def _reject(self) -> CoreOutput:
         """Non-finite input or output: repeat the last actuator command, zero feedback, flag it."""

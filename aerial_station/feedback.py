@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from aerial_station import core_kernels as ck
 from teleop.config import doc
 
 Vec6 = tuple[float, float, float, float, float, float]
@@ -57,29 +58,25 @@ def body_to_world(w_body: np.ndarray, R: np.ndarray, out: np.ndarray) -> np.ndar
 
 
 class FeedbackFilter:
-    """Computes eq. (29-31) into a preallocated :class:`FeedbackWrench`."""
+    """Computes eq. (29-31) into a preallocated :class:`FeedbackWrench` (one kernel call,
+    :func:`aerial_station.core_kernels.feedback_wrench`, the function the core's fused kernel runs)."""
 
-    def __init__(self, params: FeedbackParams | None = None):
+    def __init__(self, params: FeedbackParams | None = None, *, buffer=None):
+        """``buffer``: optional (6, 6) float64 array for the six parts (default a new one)."""
         self.params = p = params or FeedbackParams()
         self.K1 = np.array(p.K1, dtype=float)
         self.K2 = np.array(p.K2, dtype=float)
         # the six parts are the rows of one buffer [K1 w_filt1, K2 w_filt2, sum (B1) | the same in W]
-        self._buf = np.zeros((6, 6))
+        self._buf = ck.buffer(buffer, (6, 6))
         self.out = FeedbackWrench(*self._buf)
-        self._cue = np.zeros((2, 6))  # rows a_1 (eq. 29), a_2 (eq. 30)
-        self._cue_scale = np.array([[1.0 / p.T_h], [p.T_h]])
-        self._K12 = np.stack([self.K1, self.K2])
-        self._body3 = self._buf[:3].reshape(3, 2, 3)  # [force; torque] halves of the three body rows
-        self._world3 = self._buf[3:].reshape(3, 2, 3)
+        # kernel parameters (layout: aerial_station.core_kernels)
+        self._prm = np.array([1.0 / p.T_h, p.T_h, *self.K1, *self.K2], dtype=float)
+        assert self._prm.shape == (ck.N_FB_PRM,)
+        z6 = np.zeros(6)  # warm-up: compile or load the kernel now, not in the loop
+        ck.feedback_wrench(np.eye(6), np.eye(3), z6, z6, z6, z6, self._prm, self._buf.copy())
 
     def compute(self, G, R, xi_1, xi_c, jerk_2, jerk_nom) -> FeedbackWrench:
-        """Eq. (29-31) with a fixed handful of NumPy calls (both parts at once)."""
-        cue, buf = self._cue, self._buf
-        np.subtract(xi_1, xi_c, out=cue[0])
-        np.subtract(jerk_2, jerk_nom, out=cue[1])
-        cue *= self._cue_scale
-        np.matmul(cue, G.T, out=buf[:2])  # rows (G a_1)^T, (G a_2)^T
-        buf[:2] *= self._K12
-        np.add(buf[0], buf[1], out=buf[2])  # eq. (31)
-        np.matmul(self._body3, R.T, out=self._world3)  # [R f; R tau] for each row
+        """Eq. (29-31), both parts at once."""
+        if not ck.feedback_wrench(G, R, xi_1, xi_c, jerk_2, jerk_nom, self._prm, self._buf):
+            raise ValueError("FeedbackFilter.compute: expected G (6, 6), R (3, 3) and 6-vectors")
         return self.out

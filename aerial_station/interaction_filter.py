@@ -10,7 +10,9 @@ into three scalar problems (clip towards the violated bound, the slack taking Wd
 and the attitude part is a single halfspace projection in the W_e metric with the slack penalty,
 lambda = (beta - a^T Om_c) / (a^T W^-1 a + 1/w_R) >= 0. When e_R = 0 then a = 0 and beta < 0, so the
 constraint is inactive and nothing divides by zero. Any qpsolvers name (``"clarabel"``, ``"daqp"``...)
-builds and solves the same QP through qpsolvers.
+builds and solves the same QP through qpsolvers. The closed form runs as the numba kernel
+``interaction_closed_form`` of :mod:`aerial_station.core_kernels` (also called by the core's fused kernel);
+``_solve_closed_form`` is the same solution in NumPy vector form (fallback of the qpsolvers path).
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from aerial_station import core_kernels as ck
 from teleop.config import doc
-from teleop.lie import psi_entries
 
 Vec6 = tuple[float, float, float, float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
@@ -86,7 +88,8 @@ def attitude_constraint(R: np.ndarray, R_d: np.ndarray, omega: np.ndarray, theta
 
 
 class InteractionFilter:
-    def __init__(self, params: InteractionFilterParams | None = None):
+    def __init__(self, params: InteractionFilterParams | None = None, *, buffer=None):
+        """``buffer``: optional (13,) float64 array for [xi_1*; delta*] (default a new one)."""
         self.params = p = params or InteractionFilterParams()
         self.e_M = np.array(p.e_p_max, dtype=float)
         self.theta_R = np.deg2rad(p.theta_R_deg)
@@ -95,15 +98,16 @@ class InteractionFilter:
         self.frac_lo = self.Wd[1:6:2] / (self.We[:3] + self.Wd[1:6:2])  # lower bound (slack d^+)
         self.frac_hi = self.Wd[0:6:2] / (self.We[:3] + self.Wd[0:6:2])  # upper bound (slack d^-)
         self.inv_We_R = 1.0 / self.We[3:]
-        self._eM = tuple(self.e_M.tolist())
-        self._fh = tuple(self.frac_hi.tolist())
-        self._fl = tuple(self.frac_lo.tolist())
-        self._iWR = tuple(self.inv_We_R.tolist())
-        self._iwd = 1.0 / float(self.Wd[6])
-        self._z = np.zeros(13)  # [xi_1*; delta*]: one write per solve
+        # kernel parameters (layout: aerial_station.core_kernels)
+        self._prm = np.array([p.alpha_p, p.alpha_R, self.theta_R, *self.e_M, *self.frac_hi, *self.frac_lo,
+                              *self.inv_We_R, 1.0 / float(self.Wd[6])], dtype=float)
+        assert self._prm.shape == (ck.N_IF_PRM,)
+        self._z = ck.buffer(buffer, (13,))  # [xi_1*; delta*]: one write per solve
         self.xi = self._z[:6]
         self.slack = self._z[6:]
         self.result = InteractionResult(self.xi, self.slack)
+        z3, R0 = np.zeros(3), np.eye(3)  # warm-up: compile or load the kernel now, not in the loop
+        ck.interaction_closed_form(np.zeros(6), z3, z3, R0, z3, z3, R0, self._prm, self._z.copy())
         if p.solver != "fast":
             import qpsolvers
 
@@ -136,53 +140,11 @@ class InteractionFilter:
         return self._solve_qp(xi_c, L, U, a, beta)
 
     def _solve_fast(self, xi_c, p, v, R, omega, p_d, R_d) -> InteractionResult:
-        """The closed form of :meth:`_solve_closed_form` in scalar arithmetic (same formulas, fewer calls)."""
-        prm = self.params
-        ap = prm.alpha_p
-        xc = xi_c.tolist()
-        pp, vv, dd = p.tolist(), v.tolist(), p_d.tolist()
-        eM, fh, fl, We_R = self._eM, self._fh, self._fl, self._iWR
-        xi, sl = [0.0] * 6, [0.0] * 7
-        active = False
-        for i in range(3):
-            base = vv[i] + ap * (pp[i] - dd[i])
-            U = base + ap * eM[i]
-            L = base - ap * eM[i]
-            c = xc[i]
-            if c > U:  # upper bound violated: slack d^- takes (1 - frac) of the step
-                xi[i] = c - fh[i] * (c - U)
-                sl[2 * i] = (1.0 - fh[i]) * (c - U)
-                active = True
-            elif c < L:
-                xi[i] = c + fl[i] * (L - c)
-                sl[2 * i + 1] = (1.0 - fl[i]) * (L - c)
-                active = True
-            else:
-                xi[i] = c
-        P00, P01, P02, P10, P11, P12, P20, P21, P22 = psi_entries(R, R_d)  # Psi = R^T R_d (eq. 11)
-        e1, e2, e3 = 0.5 * (P12 - P21), 0.5 * (P20 - P02), 0.5 * (P01 - P10)
-        tr = 0.5 * (P00 + P11 + P22)
-        # g = 2 e_R^T E(Psi), E = 1/2 (tr(Psi) I - Psi^T)  (eq. 18): g_j = 2 (tr/2 e_j - 1/2 sum_k e_k Psi_jk)
-        g1 = 2.0 * (tr * e1 - 0.5 * (e1 * P00 + e2 * P01 + e3 * P02))
-        g2 = 2.0 * (tr * e2 - 0.5 * (e1 * P10 + e2 * P11 + e3 * P12))
-        g3 = 2.0 * (tr * e3 - 0.5 * (e1 * P20 + e2 * P21 + e3 * P22))
-        a1 = g1 * P00 + g2 * P10 + g3 * P20  # a = (g Psi)^T
-        a2 = g1 * P01 + g2 * P11 + g3 * P21
-        a3 = g1 * P02 + g2 * P12 + g3 * P22
-        w1, w2, w3 = omega.tolist()
-        th = self.theta_R
-        beta = g1 * w1 + g2 * w2 + g3 * w3 - prm.alpha_R * (th * th - (e1 * e1 + e2 * e2 + e3 * e3))
-        o1, o2, o3 = xc[3], xc[4], xc[5]
-        gap = beta - (a1 * o1 + a2 * o2 + a3 * o3)
-        if gap > 0.0:  # halfspace projection in the W_e metric with the slack penalty (eq. 21)
-            b1, b2, b3 = We_R[0] * a1, We_R[1] * a2, We_R[2] * a3
-            lam = gap / (a1 * b1 + a2 * b2 + a3 * b3 + self._iwd)
-            xi[3], xi[4], xi[5] = o1 + lam * b1, o2 + lam * b2, o3 + lam * b3
-            sl[6] = lam * self._iwd
-            active = True
-        else:
-            xi[3], xi[4], xi[5] = o1, o2, o3
-        self._z[:] = xi + sl
+        """The closed form of :meth:`_solve_closed_form` as one kernel call (the function the core's fused
+        kernel runs: :func:`aerial_station.core_kernels.interaction_closed_form`)."""
+        ok, active = ck.interaction_closed_form(xi_c, p, v, R, omega, p_d, R_d, self._prm, self._z)
+        if not ok:
+            raise ValueError("InteractionFilter.solve: expected xi_c (6,), 3-vectors and 3 x 3 rotations")
         r = self.result
         r.active, r.feasible, r.status = active, True, "ok"
         return r

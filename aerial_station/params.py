@@ -29,7 +29,7 @@ class AerialCoreParams:
     )
     solver: str = field(
         default="fast",
-        metadata=doc('QP path for both filters: "fast" (closed form + direct DAQP) or a qpsolvers name'),
+        metadata=doc('QP path for both filters: "fast" (compiled closed form + active-set QP) or a qpsolvers name'),
     )
     interaction_filter_enabled: bool = field(default=True, metadata=doc("run stage 1 (else xi_1 = xi_c)"))
     saturation_filter_enabled: bool = field(

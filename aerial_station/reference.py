@@ -5,39 +5,38 @@ dxi_d = [dv_d; dOm_d]. One step (semi-implicit Euler, the newest derivative driv
 
     dxi_d += dt jerk;   xi_d += dt dxi_d;   p_d += dt v_d;   R_d <- R_d exp(dt Om_d^)
 
+The step is the numba kernel ``desired_step`` of :mod:`aerial_station.core_kernels` (the core's fused
+kernel calls the same function); the four arrays are views of one flat buffer (layout there).
 ``reset`` anchors T_d at the measured pose with zero twist and acceleration (fresh engage).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from aerial_station import core_kernels as ck
+
+RENORMALISE_EVERY = 1000  # steps between projections of R_d back onto SO(3) (round-off drift)
 
 
 def exp_so3_into(w1: float, w2: float, w3: float, out: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula in scalar arithmetic (same as teleop.lie.exp_so3), written into ``out``."""
-    t2 = w1 * w1 + w2 * w2 + w3 * w3
-    if t2 < 1e-18:
-        a, b = 1.0, 0.5
-    else:
-        t = math.sqrt(t2)
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    out[:] = ((1.0 - b * (w2 * w2 + w3 * w3), -a * w3 + b * w1 * w2, a * w2 + b * w1 * w3),
-              (a * w3 + b * w1 * w2, 1.0 - b * (w1 * w1 + w3 * w3), -a * w1 + b * w2 * w3),
-              (-a * w2 + b * w1 * w3, a * w1 + b * w2 * w3, 1.0 - b * (w1 * w1 + w2 * w2)))
+    """Rodrigues' formula (same as teleop.lie.exp_so3), written into the (3, 3) array ``out``."""
+    out[:] = np.reshape(ck.exp_so3_entries(float(w1), float(w2), float(w3)), (3, 3))
     return out
 
 
 class DesiredState:
-    def __init__(self):
-        self.p_d = np.zeros(3)
-        self.R_d = np.eye(3)
-        self.xi_d = np.zeros(6)  # [v_d; Om_d]
-        self.dxi_d = np.zeros(6)  # [dv_d; dOm_d]
-        self._dR = np.eye(3)
-        self._R_tmp = np.eye(3)
+    def __init__(self, *, buffer=None):
+        """``buffer``: optional (N_DES_X,) float64 array to keep the state in (default a new one)."""
+        self._x = ck.buffer(buffer, (ck.N_DES_X,))  # [p_d; R_d (row-major); xi_d; dxi_d]
+        self._x[:] = 0.0
+        self.p_d = self._x[0:3]
+        self.R_d = self._x[3:12].reshape(3, 3)
+        self.R_d[:] = np.eye(3)
+        self.xi_d = self._x[12:18]  # [v_d; Om_d]
+        self.dxi_d = self._x[18:24]  # [dv_d; dOm_d]
         self._n = 0
+        ck.desired_step(np.zeros(6), 0.0, self._x.copy())  # warm-up: compile or load the kernel now
 
     @property
     def v_d(self) -> np.ndarray:
@@ -64,15 +63,14 @@ class DesiredState:
         self.dxi_d[:] = 0.0
 
     def step(self, jerk: np.ndarray, dt: float) -> None:
-        self.dxi_d += dt * jerk
-        self.xi_d += dt * self.dxi_d
-        self.p_d += dt * self.xi_d[:3]
-        w1, w2, w3 = self.xi_d[3:].tolist()
-        if w1 != 0.0 or w2 != 0.0 or w3 != 0.0:
-            exp_so3_into(dt * w1, dt * w2, dt * w3, self._dR)
-            np.matmul(self.R_d, self._dR, out=self._R_tmp)
-            self.R_d[:] = self._R_tmp
+        if not ck.desired_step(jerk, float(dt), self._x):
+            raise ValueError("DesiredState.step: expected a 6-vector jerk")
+        self.count_step()
+
+    def count_step(self) -> None:
+        """Count one step; every RENORMALISE_EVERY steps project R_d back onto SO(3) against round-off drift
+        (the core calls this after its fused kernel advanced the state)."""
         self._n += 1
-        if self._n % 1000 == 0:  # keep R_d on SO(3) against round-off drift
+        if self._n % RENORMALISE_EVERY == 0:
             U, _, Vt = np.linalg.svd(self.R_d)
             self.R_d[:] = U @ Vt

@@ -192,3 +192,27 @@ def test_reset_from_vehicle_state():
     core.reset(VehicleState(p_world=np.array([1.0, 2.0, 3.0]), R_world_body=rot_y(0.2)))
     assert np.allclose(core.desired.p_d, [1, 2, 3]) and np.allclose(core.desired.R_d, rot_y(0.2))
     assert np.all(core.ctrl.nu == 0)
+
+
+def test_inputs_of_another_dtype_or_layout_give_the_same_step():
+    """The fused kernels are compiled for C-contiguous float64 only (and never recompile in the loop):
+    other inputs are converted, with the same result."""
+    a, b = AerialCore(V), AerialCore(V)
+    R = rot_y(0.1)
+    xi_c = np.array([0.25, 0, 0, 0, 0, 0.125])  # values exact in float32
+    p, v = np.array([0.0078125, 0.0, -0.015625]), np.array([0.5, 0.0, 0.0])
+    for _ in range(3):
+        oa = a.step(p, v, R, Z3, xi_c)
+        ob = b.step(np.repeat(p, 2)[::2], v.astype(np.float32), np.asfortranarray(R), np.zeros(3, dtype=int),
+                    np.repeat(xi_c, 2)[::2])
+        assert ob.diag.input_ok
+        assert np.allclose(oa.thrust, ob.thrust, rtol=0, atol=1e-12) and np.allclose(oa.tilt, ob.tilt, atol=1e-12)
+
+
+def test_wrongly_shaped_inputs_raise():
+    core = AerialCore(V)
+    with pytest.raises(ValueError):
+        core.step(np.zeros(2), Z3, np.eye(3), Z3, np.zeros(6))
+    core.step(Z3, Z3, np.eye(3), Z3, np.zeros(6))
+    with pytest.raises(ValueError):
+        core.step(Z3, Z3, np.eye(3), Z3, np.zeros(5))

@@ -261,3 +261,117 @@ def test_fast_path_solver_exception_is_flagged_not_raised():
     del f._qp
     r = f.solve(jerk_nom, A, T, V.T_max)
     assert r.feasible and np.allclose(r.jerk, good)
+
+
+def core_views(A, T):
+    """A, T as AerialCore passes them: strided views of one (2 n, 8) buffer."""
+    n = A.shape[0]
+    buf = np.zeros((2 * n, 8))
+    Av, Tv = buf[:, :6].reshape(n, 2, 6), buf[:, 7].reshape(n, 2)
+    Av[:], Tv[:] = A, T
+    return Av, Tv
+
+
+def test_fast_kernel_status_codes_and_fallback():
+    """Failures of the kernel are status strings with feasible = False and the (finite) fallback jerk."""
+    f = SaturationFilter()
+    A, b = hover_maps()
+    A0, T0 = A.copy(), b.copy()
+    A0[0] = 0.0
+    T0[0] = [V.T_max + 1.0, 0.0]  # infeasible (as in test_infeasible_is_flagged_finite_and_uses_fallback)
+    fb = np.full(6, 0.5)
+    r = f.solve(np.ones(6), A0, T0, V.T_max, jerk_fallback=fb)
+    assert (r.feasible, r.status, r.active) == (False, "qp infeasible", True) and np.array_equal(r.jerk, fb)
+    for name in ("jerk_nom", "A", "T", "T_max"):
+        args = {"jerk_nom": np.ones(6), "A": A.copy(), "T": b.copy(), "T_max": V.T_max}
+        if name == "T_max":
+            args[name] = float("nan")
+        else:
+            args[name].flat[3] = np.nan
+        r = f.solve(args["jerk_nom"], args["A"], args["T"], args["T_max"], jerk_fallback=fb)
+        assert (r.feasible, r.status) == (False, "non-finite input") and np.array_equal(r.jerk, fb)
+    r = f.solve(np.ones(6), A[:3], b[:3], V.T_max)  # wrong rotor count: refused, no buffer overrun
+    assert (r.feasible, r.status) == (False, "bad input shape or type") and np.array_equal(r.jerk, np.zeros(6))
+    r = f.solve(np.ones(6), A, b, V.T_max)
+    assert r.feasible and r.status == "ok"
+
+
+def test_fast_kernel_input_layouts_types_and_array_T_max():
+    """Strided views (AerialCore), C-contiguous arrays, float32 inputs and a per-rotor T_max array all give the
+    same result (the kernel is compiled once, for the strided layout)."""
+    rng = np.random.default_rng(21)
+    f = SaturationFilter()
+    n_active = 0
+    for _ in range(200):
+        jerk_nom, A, T = random_case(rng)
+        Tm = rng.uniform(V.T_max - 1.0, V.T_max, 6)
+        ref = f.solve(jerk_nom, A, T, Tm)
+        ref = (ref.jerk.copy(), ref.active, ref.feasible, ref.n_constraints, ref.guard_violation)
+        n_active += ref[1]
+        Av, Tv = core_views(A, T)
+        for args in ((jerk_nom, Av, Tv, Tm), (np.repeat(jerk_nom, 2)[::2], A, T, list(Tm))):
+            r = f.solve(*args)
+            assert (r.jerk.tolist(), r.active, r.feasible, r.n_constraints, r.guard_violation) == \
+                (ref[0].tolist(), *ref[1:])
+        r = f.solve(jerk_nom.astype(np.float32), A.astype(np.float32), T.astype(np.float32), V.T_max)
+        assert r.feasible and np.all(np.isfinite(r.jerk))
+        a = f.solve(jerk_nom, Av, Tv, V.T_max).jerk.copy()
+        b = f.solve(jerk_nom, A, T, np.full(6, V.T_max)).jerk
+        assert np.array_equal(a, b)
+    assert n_active > 50
+    from aerial_station.saturation_filter import _solve_kernel
+
+    assert len(getattr(_solve_kernel, "signatures", [None])) == 1  # nothing was compiled after the warm-up
+
+
+def test_fast_kernel_equals_python_rounds_with_cold_dense_solves():
+    """The kernel continues each cutting-plane round from the previous active set; the generic Python rounds
+    (reached with an instance-level ``_qp``, here the class's own: cold qp_dense solves) give the same jerk."""
+    rng = np.random.default_rng(22)
+    fast, ref = SaturationFilter(), SaturationFilter()
+    ref._qp = ref._qp  # instance attribute: solve() takes the generic path, _qp solves with qp_dense
+    n_multi = 0
+    for _ in range(300):
+        jerk_nom, A, T = random_case(rng)
+        a = fast.solve(jerk_nom, A, T, V.T_max)
+        b = ref.solve(jerk_nom, A, T, V.T_max)
+        assert (a.feasible, a.active, a.n_constraints) == (b.feasible, b.active, b.n_constraints)
+        assert np.allclose(a.jerk, b.jerk, rtol=0.0, atol=1e-9 * (1 + np.abs(jerk_nom).max()))
+        n_multi += a.n_constraints > 2 * 6
+    assert n_multi > 20  # several rounds were needed
+
+
+def test_fast_paper_rows_are_written_even_without_qp():
+    rng = np.random.default_rng(23)
+    f = SaturationFilter()
+    ref = SaturationFilter(SaturationFilterParams(solver="daqp"))
+    for _ in range(50):
+        jerk_nom, A, T = random_case(rng)
+        r = f.solve(jerk_nom * 1e-4, A, T, V.T_max)
+        C, d = ref.constraints(A, T, V.T_max)
+        assert np.allclose(f.C_all[:6], C, rtol=1e-12, atol=1e-12) and np.allclose(f.d_all[:6], d, rtol=1e-12)
+        assert r.n_constraints >= 6
+
+
+@pytest.mark.parametrize("n_rotors, guard_cuts", [(4, 8), (8, 1), (6, 0)])
+def test_fast_kernel_other_sizes_equal_qpsolvers(n_rotors, guard_cuts):
+    """Buffers sized from n_r and guard_cuts (the kernel does not bounds-check): other rotor counts and cut
+    budgets, including a budget exhausted by the first cuts, against the generic daqp path."""
+    rng = np.random.default_rng(24)
+    prm = dict(guard_cuts=guard_cuts)
+    fast = SaturationFilter(SaturationFilterParams(**prm), n_rotors)
+    slow = SaturationFilter(SaturationFilterParams(solver="daqp", **prm), n_rotors)
+    n_active = 0
+    for _ in range(200):
+        A = rng.normal(size=(n_rotors, 2, 6)) * 0.3
+        T = rng.normal(size=(n_rotors, 2)) * rng.uniform(0.5, 3.0)
+        jerk_nom = rng.normal(size=6) * rng.uniform(10, 3000)
+        a = fast.solve(jerk_nom, A, T, 5.0)
+        b = slow.solve(jerk_nom, A, T, 5.0)
+        assert a.feasible == b.feasible
+        if not b.feasible:
+            continue
+        assert a.n_constraints == b.n_constraints <= n_rotors * (2 + guard_cuts)
+        assert np.allclose(a.jerk, b.jerk, atol=1e-6 * (1 + np.abs(jerk_nom).max()))
+        n_active += a.active
+    assert n_active > 50
