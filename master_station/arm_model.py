@@ -19,6 +19,10 @@ import pinocchio as pin
 
 from teleop.config import doc
 
+# the pinocchio algorithms of the 1 kHz path, bound once
+_crba, _coriolis, _gravity = pin.crba, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+_frame_placement, _frame_jacobian, _frame_jacobian_at = (pin.updateFramePlacement, pin.getFrameJacobian,
+                                                         pin.computeFrameJacobian)
 DEFAULT_URDF = Path(__file__).with_name("models") / "factr_leader_7dof.urdf"
 EE_FRAME = "handle"
 
@@ -89,19 +93,17 @@ class ArmModel:
         One kinematic pass per quantity pinocchio needs: crba (M), computeCoriolisMatrix (C, and on the
         way oMi and the joint Jacobians data.J, so the frame Jacobian needs no computeJointJacobians of
         its own), computeGeneralizedGravity (g)."""
-        m, d = self.model, self.data
-        pin.crba(m, d, q)
-        pin.computeCoriolisMatrix(m, d, q, dq)
-        pin.computeGeneralizedGravity(m, d, q)
-        pin.updateFramePlacement(m, d, self.ee_id)
-        self.J = pin.getFrameJacobian(m, d, self.ee_id, self._lwa)
+        m, d, ee = self.model, self.data, self.ee_id
+        _crba(m, d, q)
+        _coriolis(m, d, q, dq)
+        _gravity(m, d, q)
+        _frame_placement(m, d, ee)
+        self.J = _frame_jacobian(m, d, ee, self._lwa)
 
     def update_kinematics(self, q: np.ndarray) -> None:
         """Refresh only J and the handle pose at q (for IK)."""
-        m, d = self.model, self.data
-        pin.computeJointJacobians(m, d, q)  # also runs forward kinematics
-        pin.updateFramePlacement(m, d, self.ee_id)
-        self.J = pin.getFrameJacobian(m, d, self.ee_id, self._lwa)
+        # one pass: forward kinematics of the handle's support, its placement oMf, and J in LOCAL_WORLD_ALIGNED
+        self.J = _frame_jacobian_at(self.model, self.data, q, self.ee_id, self._lwa)
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Handle pose (p [m], R) in O at q (copies; not for the 1 kHz path)."""

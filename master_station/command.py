@@ -22,6 +22,8 @@ import numpy as np
 from teleop.config import doc
 from teleop.lie import rot_x, rot_y, rot_z
 
+from .core_kernels import command_map, deadband
+
 Mode = Literal["position", "attitude", "full", "position_yaw"]
 MODES: tuple[str, ...] = ("position", "attitude", "full", "position_yaw")
 # gate masks on [v_world; omega_world]
@@ -53,60 +55,50 @@ def rotation_from_rpy_deg(rpy_deg: tuple[float, float, float]) -> np.ndarray:
 
 
 def deadband_map(e: np.ndarray, k_m: np.ndarray, l: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """eq. 10 component-wise into out."""
-    np.abs(e, out=out)
-    out -= l
-    np.maximum(out, 0.0, out=out)
-    out *= np.sign(e)
-    out *= k_m
+    """eq. 10 component-wise into out (``core_kernels.deadband``, the one used by ``CommandMap``)."""
+    e, k_m, l = (np.ascontiguousarray(x, dtype=float) for x in (e, k_m, l))
+    if not (e.shape == k_m.shape == l.shape == out.shape and e.ndim == 1 and out.dtype == np.float64):
+        raise ValueError("deadband_map: e, k_m, l, out must be float vectors of one length")
+    deadband(e, k_m, l, out)
     return out
 
 
 class CommandMap:
-    """e_ee (O / R_0 frames) -> gated xi_c = [v_world; omega_world]."""
+    """e_ee (O / R_0 frames) -> gated xi_c = [v_world; omega_world] (``core_kernels.command_map``)."""
 
     def __init__(self, params: CommandParams, R_world_operator: np.ndarray, R0: np.ndarray) -> None:
         self.params = params
-        self.k_m = np.asarray(params.k_m, dtype=float)
-        self.l = np.asarray(params.deadband, dtype=float)
-        self.R_WO = np.array(R_world_operator, dtype=float)
-        self.R_W0 = self.R_WO @ np.asarray(R0, dtype=float)  # neutral handle frame -> W
+        par = self._par = np.zeros(30)
+        self.k_m, self.l = par[0:6], par[6:12]
+        self.R_WO, self.R_W0 = par[12:21].reshape(3, 3), par[21:30].reshape(3, 3)
+        self.k_m[:] = params.k_m
+        self.l[:] = params.deadband
+        self.R_WO[:] = np.asarray(R_world_operator, dtype=float)
+        self.R_W0[:] = self.R_WO @ np.asarray(R0, dtype=float)  # neutral handle frame -> W
         self.mode: str = params.mode
         self._mask = _MASKS[self.mode]
-        self._mask_t = tuple(self._mask.tolist())
-        self._k_m, self._l = tuple(self.k_m.tolist()), tuple(self.l.tolist())
-        self._R_WO, self._R_W0 = self.R_WO.tolist(), self.R_W0.tolist()
-        self.xi_O = np.zeros(6)  # ungated twist, operator frames (eq. 10)
-        self.xi_c = np.zeros(6)  # gated twist [v_world; omega_world]
+        self._st = np.zeros(12)
+        self.xi_O = self._st[0:6]  # ungated twist, operator frames (eq. 10)
+        self.xi_c = self._st[6:12]  # gated twist [v_world; omega_world]
+        command_map(np.zeros(6), par, self._mask, self._st.copy())  # compile / load now
 
     def set_mode(self, mode: str) -> None:
         if mode not in _MASKS:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         self.mode = mode
         self._mask = _MASKS[mode]
-        self._mask_t = tuple(self._mask.tolist())
 
     def map(self, e_ee: np.ndarray) -> np.ndarray:
-        """Returns the live xi_c buffer. Same arithmetic as ``deadband_map`` + rotations + gate, on
-        floats (six components: cheaper than a dozen numpy calls)."""
-        return self.map_lists(e_ee.tolist())
+        """Returns the live xi_c buffer."""
+        e = np.ascontiguousarray(e_ee, dtype=float)
+        if e.shape != (6,):
+            raise ValueError("e_ee must have shape (6,)")
+        command_map(e, self._par, self._mask, self._st)
+        return self.xi_c
 
     def map_lists(self, e_ee) -> np.ndarray:
         """``map`` for e_ee given as six floats."""
-        x = [0.0] * 6
-        for i, (e, k, l) in enumerate(zip(e_ee, self._k_m, self._l, strict=True)):
-            a = abs(e) - l
-            if a > 0.0 and e != 0.0:  # (sgn(0) = 0, as np.sign)
-                x[i] = k * (a if e > 0.0 else -a)
-        self.xi_O[:] = x
-        vx, vy, vz, wx, wy, wz = x
-        (a, b, c), (d, e, f), (g, h, i) = self._R_WO
-        m = self._mask_t
-        v = (a * vx + b * vy + c * vz, d * vx + e * vy + f * vz, g * vx + h * vy + i * vz)
-        (a, b, c), (d, e, f), (g, h, i) = self._R_W0
-        w = (a * wx + b * wy + c * wz, d * wx + e * wy + f * wz, g * wx + h * wy + i * wz)
-        self.xi_c[:] = (v[0] * m[0], v[1] * m[1], v[2] * m[2], w[0] * m[3], w[1] * m[4], w[2] * m[5])
-        return self.xi_c
+        return self.map(e_ee)
 
     def zero(self) -> np.ndarray:
         self.xi_c[:] = 0.0

@@ -6,6 +6,10 @@ Pipeline per step (all in the operator frame O = arm base, except xi_c which is 
   admittance (eq. 9) <- w_ext_hat + w_filt -> (p_d, R_d)
   DLS IK + null space (warm-started) -> q_des -> joint PD + gravity -> tau (within limits)
   e_ee = [p_d - p_0; e_R] -> deadband map (eq. 10) + mode gate + O -> W -> xi_c
+The arithmetic is in ``core_kernels`` (numba): per step, pinocchio (M, C, g, J at the measured state;
+J and the handle pose at the IK iterate) plus two fused kernels, ``core_front`` (observer, feedback
+intake, admittance / homing) and ``core_back`` (last IK iteration, joint PD, e_ee, eq. 10), which call
+the same per-stage kernels as the component classes. The state machine and the checks stay in Python.
 
 Engagement states: HOMING -> IDLE <-> ENGAGED, FAULT.
   HOMING: the desired pose is rate-limited back to neutral (operator wrench ignored); the core
@@ -26,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from teleop.config import doc, load
 from teleop.protocols import JointState
@@ -34,6 +37,7 @@ from teleop.protocols import JointState
 from .admittance import Admittance, AdmittanceParams
 from .arm_model import ArmModel, ArmModelParams, load_pin_model
 from .command import MODES, CommandMap, CommandParams, rotation_from_rpy_deg
+from .core_kernels import ENGAGED_CODE, HOMING_CODE, IDLE_CODE, core_back, core_front, near_neutral, sum_is_finite
 from .feedback_intake import FeedbackIntake, FeedbackParams
 from .ik import DlsIK, IKParams
 from .joint_control import JointControlParams, JointPD
@@ -41,6 +45,8 @@ from .observer import MomentumObserver, ObserverParams
 
 HOMING, IDLE, ENGAGED, FAULT = "homing", "idle", "engaged", "fault"
 DEFAULT_TOML = Path(__file__).with_name("master_core.toml")
+_STATE_CODE = {HOMING: HOMING_CODE, ENGAGED: ENGAGED_CODE, IDLE: IDLE_CODE, FAULT: IDLE_CODE}
+_ND, _F64, _S8 = np.ndarray, np.dtype(np.float64), (8,)
 
 
 @dataclass(frozen=True)
@@ -109,22 +115,44 @@ class MasterCore:
         n = self.dyn.nv
         self._n = (n,)  # expected shape of q, dq, tau
         self._ik_iters = pr.ik.iters_per_step
-        self._w = np.zeros(6)
-        self._q_des_prev: list[float] = [0.0] * n  # IK solution of the previous step
-        self._dq_des: list[float] = [0.0] * n  # its rate, dq_des = (q_des - q_des_prev) / dt
         self._ext_comp = pr.joint.ext_comp != 0.0
         self._started = False
         self._t_prev = -math.inf
+        # core state [q_des_prev(n), dq_des(n), e_ee(6)] (core_kernels.core_back)
+        self._st = np.zeros(2 * n + 6)
+        self._q_des_prev = self._st[0:n]  # IK solution of the previous step
+        self._dq_des = self._st[n:2 * n]  # its rate, dq_des = (q_des - q_des_prev) / dt
         self.out = MasterOutput(
             tau=self.joint.tau,
             xi_c=self.command.xi_c,
             w_ext_hat=self.observer.w_ext,
             w_feedback=self.feedback.w_O,
-            e_ee=np.zeros(6),
+            e_ee=self._st[2 * n:2 * n + 6],
             q_des=self.ik.q,
             p_ee=self.dyn.p_ee,
             mode=self.command.mode,
         )
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Bind the fused kernels' per-core arguments and compile (or load) the kernels with the argument
+        types of the 1 kHz path, on scratch copies."""
+        d, k, o, f, a, ik, j, c = self.dyn, self.kin, self.observer, self.feedback, self.admittance, self.ik, \
+            self.joint, self.command
+        e = self.params.engage
+        self._front_args = (d.M, d.C, d.g, o._par, o._st, o._wk, f._par, f._st, self.dt, e.homing_speed,
+                            e.homing_rate, a._par, a._st, a._wk)
+        self._back_args = (k.p_ee, k.R_ee, ik._par, ik._st, ik._wk, self._st, d.g, o.r, self._ext_comp, j._par, j.tau,
+                           j.saturated, a._par, a._st, c._par, c._st, self.dt)
+        z = np.zeros(d.nv)
+        for state in (HOMING, ENGAGED, IDLE):
+            core_front(d.J, z, z, self.dt, True, 1.0, _STATE_CODE[state], d.M, d.C, d.g, o._par, o._st.copy(),
+                       o._wk.copy(), f._par, f._st.copy(), self.dt, 0.1, 0.5, a._par, a._st.copy(), a._wk.copy())
+        core_back(k.J, z, z, True, ik._band_ok, c._mask, k.p_ee, k.R_ee, ik._par, ik._st.copy(), ik._wk.copy(),
+                  self._st.copy(), d.g, o.r, self._ext_comp, j._par, j.tau.copy(), j.saturated.copy(), a._par, a._st,
+                  c._par, c._st.copy(), self.dt)
+        near_neutral(d.p_ee, d.R_ee, a._par, a._wk.copy(), 0.0, 0.0)
+        sum_is_finite(z, z, z)
 
     # ---- run-time inputs -------------------------------------------------------------------
     def set_mode(self, mode: str) -> None:
@@ -136,10 +164,9 @@ class MasterCore:
             self.out.state = HOMING
 
     def near_neutral(self) -> bool:
+        """Measured handle within the engage tolerances of the neutral pose (p_0, R_0)."""
         a, e = self.admittance, self.params.engage
-        dp = self.dyn.p_ee - a.p0
-        ang = float(np.linalg.norm(pin.log3(a.R0.T @ self.dyn.R_ee)))
-        return float(np.sqrt(dp @ dp)) <= e.pos_tol and ang <= e.angle_tol
+        return near_neutral(self.dyn.p_ee, self.dyn.R_ee, a._par, a._wk, e.pos_tol, e.angle_tol)
 
     def _request(self, engage: bool | None) -> None:
         out = self.out
@@ -176,49 +203,47 @@ class MasterCore:
         q, dq, tau = js.q, js.dq, js.tau
         if not js.healthy or q.shape != n or dq.shape != n or tau.shape != n:
             return self._fault()
-        # the per-joint arithmetic below runs on Python floats (one tolist per vector)
-        ql, dql, taul = q.tolist(), dq.tolist(), tau.tolist()
-        if not math.isfinite(sum(ql) + sum(dql) + sum(taul)):  # finite iff every element is
+        # the kernels take native float64 contiguous arrays (anything else: a converted copy)
+        if type(q) is not _ND or q.dtype is not _F64 or q.strides != _S8:
+            q = np.ascontiguousarray(q, dtype=float)
+        if type(dq) is not _ND or dq.dtype is not _F64 or dq.strides != _S8:
+            dq = np.ascontiguousarray(dq, dtype=float)
+        if type(tau) is not _ND or tau.dtype is not _F64 or tau.strides != _S8:
+            tau = np.ascontiguousarray(tau, dtype=float)
+        if not sum_is_finite(q, dq, tau):  # finite iff every element is
             return self._fault()
         if out.state == FAULT or not self._started:
             self._restart(q)
         dyn = self.dyn
         dyn.update(q, dq)
-        gl = dyn.g.tolist()
         # observer period: the device time between samples when plausible, else the nominal dt
         # (a driver that leaves t at 0 or repeats a stamp must not disable the observer)
         dt = self.dt
         dt_meas = js.t - self._t_prev
         self._t_prev = js.t
-        dt_obs = dt_meas if 0.0 < dt_meas < 10.0 * dt else dt
-        w_ext = self.observer.update_lists(dq, dql, taul, gl, dt_obs)
+        ob = self.observer
+        dt_obs = ob.period(dt_meas if 0.0 < dt_meas < 10.0 * dt else dt)
         fb = self.feedback
-        w_fb = fb.update(feedback_world, feedback_age)
+        k_fb = fb.intake(feedback_world, feedback_age)
         out.feedback_scale = fb.scale
-        if engage is not None:
+        if engage is not None and not (engage and out.state == ENGAGED):  # (a held button while engaged: no-op)
             self._request(engage)
-        a = self.admittance
-        state = out.state
-        if state == HOMING:
-            self._homing_step()
-        elif state == ENGAGED:  # w_ext_hat + w_filt (eq. 9); no haptics while idle
-            np.add(w_ext, w_fb, out=self._w)
-            a.step(self._w, dt)
-        else:
-            a.step(w_ext, dt)
-        ik = self.ik
-        for _ in range(self._ik_iters):
-            ik.iterate(a.p_d, a.R_d)
-        q_des = ik.q.tolist()
-        dq_des = [(x - x_prev) / dt for x, x_prev in zip(q_des, self._q_des_prev, strict=True)]
-        self._q_des_prev, self._dq_des = q_des, dq_des
-        self.joint.compute_lists(ql, dql, q_des, dq_des, gl, self.observer.r.tolist() if self._ext_comp else None)
-        e = a.deviation_values()
-        out.e_ee[:] = e
-        if out.state == ENGAGED:
-            self.command.map_lists(e)
-        else:
-            self.command.zero()
+        # observer (eq. 8) -> feedback intake -> admittance (eq. 9; w_ext_hat + w_filt when engaged) / homing
+        homed = core_front(dyn.J, dq, tau, dt_obs, ob._started, k_fb, _STATE_CODE[out.state], *self._front_args)
+        ob._started = True
+        if homed:
+            self.admittance.reset()
+            if self.near_neutral():
+                out.state = IDLE
+        # DLS IK (warm-started) -> q_des, dq_des -> joint PD + gravity -> e_ee -> eq. 10 + mode gate
+        ik, kin = self.ik, self.kin
+        if self._ik_iters > 1:
+            a = self.admittance
+            for _ in range(self._ik_iters - 1):
+                kin.update_kinematics(ik.q)
+                ik.step_at_kinematics(a.p_d, a.R_d)
+        kin.update_kinematics(ik.q)
+        core_back(kin.J, q, dq, out.state == ENGAGED, ik._band_ok, self.command._mask, *self._back_args)
         return out
 
     def _restart(self, q: np.ndarray) -> None:
@@ -227,29 +252,12 @@ class MasterCore:
         p, R = self.kin.fk(q)
         self.admittance.reset(p, R)
         self.ik.reset(q)
-        self._q_des_prev = self.ik.q.tolist()
+        self._q_des_prev[:] = self.ik.q
         self.observer.reset()
         self.feedback.reset()
         self.out.state = HOMING
         self.out.engage_blocked = False
         self._started = True
-
-    def _homing_step(self) -> None:
-        a, e, dt = self.admittance, self.params.engage, self.dt
-        dp = a.p0 - a.p_d
-        n = float(np.sqrt(dp @ dp))
-        step = e.homing_speed * dt
-        a.p_d += dp if n <= step else dp * (step / n)
-        rv = pin.log3(a.R_d.T @ a.R0)
-        ang = float(np.linalg.norm(rv))
-        rstep = e.homing_rate * dt
-        a.R_d[:] = a.R_d @ pin.exp3(rv if ang <= rstep else rv * (rstep / ang))
-        a.v_d[:] = 0.0
-        a.om_d[:] = 0.0
-        if n <= step and ang <= rstep:
-            a.reset()
-            if self.near_neutral():
-                self.out.state = IDLE
 
     def _fault(self) -> MasterOutput:
         out = self.out

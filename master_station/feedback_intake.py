@@ -19,7 +19,9 @@ import numpy as np
 
 from teleop.config import doc
 
-from .linalg import clamp_wrench
+from .core_kernels import feedback_accept, feedback_wrench
+
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -32,34 +34,43 @@ class FeedbackParams:
 
 
 class FeedbackIntake:
+    """Scale / clamp / rotation: ``core_kernels.feedback_wrench``; the age logic stays here (scalars)."""
+
     def __init__(self, params: FeedbackParams, R_world_operator: np.ndarray, dt: float) -> None:
         self.params = params
         self.R_OW = np.array(R_world_operator, dtype=float).T
+        if self.R_OW.shape != (3, 3):
+            raise ValueError("R_world_operator must be 3 x 3")
         self.dt = float(dt)
-        self.w_world = np.zeros(6)  # last accepted sample, W
+        self._par = np.zeros(12)
+        self._par[0:2] = (params.force_max, params.torque_max)
+        self._par[2:11] = self.R_OW.ravel()
+        self._par[11] = float(np.array_equal(self.R_OW, np.eye(3)))
+        self._st = np.zeros(12)
+        self.w_world = self._st[0:6]  # last accepted sample, W
         self.age = np.inf  # its age [s]
         self.scale = 0.0  # current staleness scale in [0, 1]
         self.rejected = 0  # count of non-finite / malformed samples
-        self.w_O = np.zeros(6)  # output: w_filt in O, ramped and clamped [N, N m]
-        self._R_OW = self.R_OW.tolist()
-        self._R_is_identity = bool(np.array_equal(self.R_OW, np.eye(3)))
+        self.w_O = self._st[6:12]  # output: w_filt in O, ramped and clamped [N, N m]
+        feedback_wrench(1.0, self._par, self._st.copy())  # compile / load now
+        feedback_accept(np.zeros(6), self._st.copy())
 
     def reset(self) -> None:
         self.w_world[:] = 0.0
         self.age = np.inf
         self.w_O[:] = 0.0
 
-    def update(self, w_world: np.ndarray | None, age: float = 0.0) -> np.ndarray:
-        """Take the newest sample (or None) and return w_filt in O (a live buffer)."""
+    def intake(self, w_world: np.ndarray | None, age: float = 0.0) -> float:
+        """Take the newest sample (or None), age the stored one, and return the factor k = scale * gain
+        that ``feedback_wrench`` applies (updates ``scale``)."""
         accepted = False
         if w_world is not None:
-            w = w_world if type(w_world) is np.ndarray and w_world.dtype == np.float64 else np.asarray(
+            w = w_world if type(w_world) is np.ndarray and w_world.dtype == _F64 else np.asarray(
                 w_world, dtype=float)
             if not (math.isfinite(age) and age >= 0.0):
                 pass  # no valid stamp (e.g. inf = never received): missing, not malformed
-            # a sum is finite iff every element is (huge finite values overflowing are rejected too)
-            elif w.shape == (6,) and math.isfinite(float(np.add.reduce(w))):
-                self.w_world[:] = w
+            # stored iff its sum is finite (iff every element is; huge finite values overflowing are rejected too)
+            elif w.shape == (6,) and feedback_accept(w if w.flags.c_contiguous else np.ascontiguousarray(w), self._st):
                 self.age = float(age)
                 accepted = True
             else:
@@ -74,18 +85,9 @@ class FeedbackIntake:
             self.scale = max(0.0, 1.0 - over / pr.ramp_time)
         else:
             self.scale = 0.0
-        k = self.scale * pr.gain
-        if k == 0.0:  # nothing to feel (stale, or haptics off)
-            self.w_O[:] = 0.0
-            return self.w_O
-        # scale, clamp the norms (direction kept, as linalg.clamp_norm) and rotate W -> O, on floats
-        fx, fy, fz, tx, ty, tz = self.w_world.tolist()
-        fx, fy, fz, tx, ty, tz = clamp_wrench(fx * k, fy * k, fz * k, tx * k, ty * k, tz * k,
-                                              pr.force_max, pr.torque_max)
-        if self._R_is_identity:
-            self.w_O[:] = (fx, fy, fz, tx, ty, tz)
-        else:
-            (a, b, c), (d, e, f), (g, h, i) = self._R_OW
-            self.w_O[:] = (a * fx + b * fy + c * fz, d * fx + e * fy + f * fz, g * fx + h * fy + i * fz,
-                           a * tx + b * ty + c * tz, d * tx + e * ty + f * tz, g * tx + h * ty + i * tz)
+        return self.scale * pr.gain
+
+    def update(self, w_world: np.ndarray | None, age: float = 0.0) -> np.ndarray:
+        """Take the newest sample (or None) and return w_filt in O (a live buffer)."""
+        feedback_wrench(self.intake(w_world, age), self._par, self._st)
         return self.w_O

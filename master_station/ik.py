@@ -17,14 +17,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from teleop.config import doc
 
 from .arm_model import ArmModel
-from .linalg import dls_buffer, dls_solve, spd_solve
-
-_max, _min = np.maximum.reduce, np.minimum.reduce
+from .core_kernels import ik_iterate, ik_workspace_size
+from .core_kernels import pose_error as pose_error_kernel
 
 
 @dataclass(frozen=True)
@@ -49,39 +47,42 @@ class IKParams:
 
 
 class DlsIK:
-    """Damped-least-squares IK on an ArmModel (uses its own model data via ``update_kinematics``)."""
+    """Damped-least-squares IK on an ArmModel (uses its own model data via ``update_kinematics``); the
+    iteration is ``core_kernels.ik_iterate`` (buffers: parameter vector with q_comfort, the clip limits and
+    the bands as views; state [q, err])."""
 
     def __init__(self, model: ArmModel, params: IKParams, q_comfort: np.ndarray | None = None) -> None:
         n = model.nv
         self.model, self.params = model, params
-        self.q_comfort = np.array(model.q_neutral if q_comfort is None else q_comfort, dtype=float)
         m = params.limit_margin
-        self.lo = model.q_lower + 1e-3  # hard clip, just inside the URDF limits
-        self.hi = model.q_upper - 1e-3
-        self.lo_band = model.q_lower + m
-        self.hi_band = model.q_upper - m
-        self.q = self.q_comfort.copy()  # current solution [rad]
-        self.err = np.zeros(6)  # pose error of the last pose_error() / solve() call [m, rad]
-        self._err_p, self._err_r = self.err[:3], self.err[3:]  # views, made once
-        # [J; lambda I] and [k e; lambda z] of the stacked least-squares form (see iterate)
-        self._aug = dls_buffer(6, n, params.damping) if params.damping > 0.0 else None
-        self._rhs = np.zeros(6 + n)
-        self._rhs_z = self._rhs[6:]  # lambda z (a view, made once)
-        self._t = np.zeros(n)
-        self._lam_k_post = params.damping * params.posture_gain
-        self._lam_k_lim = params.damping * params.limit_gain
+        par = self._par = np.zeros(5 * n + 7)
+        self.q_comfort = par[0:n]
+        self.lo, self.hi = par[n:2 * n], par[2 * n:3 * n]
+        self.lo_band, self.hi_band = par[3 * n:4 * n], par[4 * n:5 * n]
+        self.q_comfort[:] = np.asarray(model.q_neutral if q_comfort is None else q_comfort, dtype=float)
+        self.lo[:] = model.q_lower + 1e-3  # hard clip, just inside the URDF limits
+        self.hi[:] = model.q_upper - 1e-3
+        self.lo_band[:] = model.q_lower + m
+        self.hi_band[:] = model.q_upper - m
+        par[5 * n:] = (params.damping, params.gain, params.max_step, params.damping * params.posture_gain,
+                       params.damping * params.limit_gain, params.posture_gain, params.limit_gain)
+        self._st = np.zeros(n + 6)
+        self.q = self._st[0:n]  # current solution [rad]
+        self.q[:] = self.q_comfort
+        self.err = self._st[n:n + 6]  # pose error of the last pose_error() / solve() call [m, rad]
+        self._wk = np.zeros(ik_workspace_size(n))
         self._X = np.eye(3)
         self._band_ok = bool(np.all(self.lo_band <= self.hi_band))  # the clip form of the barrier holds
-        self._lo_band, self._hi_band = self.lo_band.tolist(), self.hi_band.tolist()
+        # compile / load now, on scratch copies, with the types of the 1 kHz path
+        ik_iterate(model.J, model.p_ee, model.R_ee, np.zeros(3), np.eye(3), self._band_ok, par, self._st.copy(),
+                   self._wk.copy())
+        pose_error_kernel(model.p_ee, model.R_ee, np.zeros(3), np.eye(3), np.zeros(6), self._X)
 
     def pose_error(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
         """e at the model's current kinematics (update_kinematics must have run)."""
-        m, err = self.model, self.err
-        R = m.R_ee
-        np.subtract(p_des, m.p_ee, out=self._err_p)
-        np.dot(R.T, R_des, out=self._X)
-        np.dot(R, pin.log3(self._X), out=self._err_r)
-        return err
+        m = self.model
+        pose_error_kernel(m.p_ee, m.R_ee, _arr(p_des, (3,)), _arr(R_des, (3, 3)), self.err, self._X)
+        return self.err
 
     def iterate(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
         """One DLS + null-space iteration from self.q; returns the updated self.q.
@@ -89,60 +90,18 @@ class DlsIK:
         dq = J# (k e) + (I - J# J) z with J# = J^T (J J^T + lambda^2 I)^-1 is, by the push-through identity
         J^T (J J^T + lambda^2 I)^-1 = (J^T J + lambda^2 I)^-1 J^T, the solution of
             (J^T J + lambda^2 I) dq = J^T (k e) + lambda^2 z,
-        i.e. the least-squares solution of [J; lambda I] dq = [k e; lambda z]: one LAPACK call (QR) instead
-        of forming J J^T, J z, the 6x6 solve and J^T x. The rotation error is evaluated as
+        i.e. the least-squares solution of [J; lambda I] dq = [k e; lambda z]: one QR (in the kernel)
+        instead of forming J J^T, J z, the 6x6 solve and J^T x. The rotation error is evaluated as
         R log(R^T R_des) = log(R_des R^T)."""
-        pr, m, q = self.params, self.model, self.q
-        m.update_kinematics(q)
-        if self._aug is None:  # lambda = 0: the 6x6 form (min-norm solution)
-            return self._iterate_undamped(p_des, R_des)
-        # rhs = [k e; lambda z]: z = k_post (q_comfort - q) + k_lim barrier(q), written scaled by lambda
-        rhs, lz, t = self._rhs, self._rhs_z, self._t
-        np.subtract(self.q_comfort, q, out=lz)
-        lz *= self._lam_k_post
-        # joint-limit barrier max(lo_band - q, 0) - max(q - hi_band, 0): exactly zero unless a joint is
-        # inside a margin band (the usual case, checked on floats), then == clip(q, lo_band, hi_band) - q
-        if any(x < lo or x > hi for x, lo, hi in zip(q.tolist(), self._lo_band, self._hi_band, strict=True)):
-            if self._band_ok:
-                np.maximum(q, self.lo_band, out=t)
-                np.minimum(t, self.hi_band, out=t)
-                t -= q
-            else:
-                t[:] = np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0)
-            t *= self._lam_k_lim
-            lz += t
-        px, py, pz = p_des.tolist()
-        ax, ay, az = m.p_ee.tolist()
-        rx, ry, rz = pin.log3(np.dot(R_des, m.R_ee.T)).tolist()
-        g = pr.gain
-        rhs[:6] = (g * (px - ax), g * (py - ay), g * (pz - az), g * rx, g * ry, g * rz)
-        aug = self._aug
-        aug[:6] = m.J
-        return self._apply(q, dls_solve(aug, rhs))
+        m = self.model
+        m.update_kinematics(self.q)
+        self.step_at_kinematics(_arr(p_des, (3,)), _arr(R_des, (3, 3)))
+        return self.q
 
-    def _apply(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """q <- clip(q + dq, lo, hi) with ||dq||_inf <= max_step (dq may be scaled in place)."""
-        ms = self.params.max_step
-        peak = max(_max(dq), -_min(dq))  # = max |dq_i| (ufunc reduces: no ndarray-method wrapper)
-        if peak > ms:
-            dq *= ms / peak
-        q += dq
-        np.minimum(q, self.hi, out=q)  # joint limits (clip without np.clip's wrapper cost)
-        np.maximum(q, self.lo, out=q)
-        return q
-
-    def _iterate_undamped(self, p_des: np.ndarray, R_des: np.ndarray) -> np.ndarray:
-        """lambda = 0: dq = J^T x + z with (J J^T) x = k e - J z (the min-norm step)."""
-        pr, m, q = self.params, self.model, self.q
-        e = self.pose_error(p_des, R_des)
-        J = m.J
-        z = pr.posture_gain * (self.q_comfort - q)
-        if self._band_ok:
-            z += pr.limit_gain * (np.minimum(np.maximum(q, self.lo_band), self.hi_band) - q)
-        else:
-            z += pr.limit_gain * (np.maximum(self.lo_band - q, 0.0) - np.maximum(q - self.hi_band, 0.0))
-        dq = np.dot(spd_solve(np.dot(J, J.T), pr.gain * e - np.dot(J, z)), J) + z
-        return self._apply(q, dq)
+    def step_at_kinematics(self, p_des: np.ndarray, R_des: np.ndarray) -> None:
+        """The iteration with the model's kinematics already at self.q (p_des (3,), R_des (3, 3) float arrays)."""
+        m = self.model
+        ik_iterate(m.J, m.p_ee, m.R_ee, p_des, R_des, self._band_ok, self._par, self._st, self._wk)
 
     def reset(self, q: np.ndarray) -> None:
         self.q[:] = np.clip(q, self.lo, self.hi)
@@ -159,3 +118,11 @@ class DlsIK:
             if np.linalg.norm(e[:3]) < pr.tol_pos and np.linalg.norm(e[3:]) < pr.tol_rot:
                 return self.q.copy(), True
         return self.q.copy(), False
+
+
+def _arr(x, shape: tuple[int, ...]) -> np.ndarray:
+    """x as a float64 C-contiguous array of the given shape (the kernels do not bounds-check)."""
+    a = np.ascontiguousarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"expected shape {shape}, got {a.shape}")
+    return a

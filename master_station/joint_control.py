@@ -21,11 +21,12 @@ on the shoulder and a stiff-enough wrist for the handle to track the admittance 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from math import tanh
 
 import numpy as np
 
 from teleop.config import doc
+
+from .core_kernels import joint_pd
 
 
 @dataclass(frozen=True)
@@ -46,12 +47,9 @@ class JointControlParams:
     tau_scale: float = field(default=1.0, metadata=doc("fraction of the URDF effort limits the controller may use [-]"))
 
 
-def _floats(x) -> list[float]:
-    return np.asarray(x, dtype=float).tolist()
-
-
 class JointPD:
-    """Torque law above, with preallocated output."""
+    """Torque law above (``core_kernels.joint_pd``), with preallocated output; the gains, friction and
+    limits are views of one parameter vector."""
 
     def __init__(
         self,
@@ -63,17 +61,21 @@ class JointPD:
     ) -> None:
         n = len(tau_max)
         self.params = params
-        self.kp = np.asarray(params.kp, dtype=float)
-        self.kd = np.asarray(params.kd, dtype=float)
-        self.tau_max = params.tau_scale * np.asarray(tau_max, dtype=float)
-        self.b = params.friction_ff * (np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous))
-        self.fc = params.friction_ff * (np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb))
+        par = self._par = np.zeros(5 * n + 2)
+        self.kp, self.kd, self.b, self.fc = par[0:n], par[n:2 * n], par[2 * n:3 * n], par[3 * n:4 * n]
+        self.tau_max = par[4 * n:5 * n]
+        self.kp[:] = params.kp
+        self.kd[:] = params.kd
+        self.tau_max[:] = params.tau_scale * np.asarray(tau_max, dtype=float)
+        self.b[:] = params.friction_ff * (np.zeros(n) if friction_viscous is None else np.asarray(friction_viscous))
+        self.fc[:] = params.friction_ff * (np.zeros(n) if friction_coulomb is None else np.asarray(friction_coulomb))
         self.eps = friction_eps
+        par[5 * n:] = (friction_eps, params.ext_comp)
         self.tau = np.zeros(n)  # commanded joint torque tau^[jnt] [N m]
         self.saturated = np.zeros(n, dtype=bool)
-        self._neg_tau_max = -self.tau_max
-        self._t = np.zeros(n)
-        self._kp, self._kd, self._b, self._fc = (x.tolist() for x in (self.kp, self.kd, self.b, self.fc))
+        self._n = (n,)
+        z = np.zeros(n)
+        joint_pd(z, z, z, z, z, z, False, par, np.zeros(n), np.zeros(n, dtype=bool))  # compile / load now
 
     def compute(
         self,
@@ -84,8 +86,11 @@ class JointPD:
         g: np.ndarray,
         r: np.ndarray | None = None,
     ) -> np.ndarray:
-        fl = _floats
-        return self.compute_lists(fl(q), fl(dq), fl(q_des), fl(dq_des), fl(g), None if r is None else fl(r))
+        """The torque law into the live tau buffer (and the saturation flags); returns tau."""
+        v = self._vec
+        rr = self.tau if r is None else v(r)
+        joint_pd(v(q), v(dq), v(q_des), v(dq_des), v(g), rr, r is not None, self._par, self.tau, self.saturated)
+        return self.tau
 
     def compute_lists(
         self,
@@ -96,22 +101,14 @@ class JointPD:
         g: list[float],
         r: list[float] | None = None,
     ) -> np.ndarray:
-        """``compute`` with the per-joint torque law fused on Python floats (same operations, same order),
-        then saturation flags and clip on the array; returns the live tau buffer."""
-        eps = self.eps
-        tau = [(qd - qi) * kp + (dqd - dqi) * kd + gi + bi * dqd + fi * tanh(dqd / eps)
-               for qi, dqi, qd, dqd, gi, kp, kd, bi, fi in zip(
-                   q, dq, q_des, dq_des, g, self._kp, self._kd, self._b, self._fc, strict=True)]
-        k = self.params.ext_comp
-        if r is not None and k != 0.0:
-            tau = [t - k * ri for t, ri in zip(tau, r, strict=True)]
-        out, t = self.tau, self._t
-        out[:] = tau
-        np.abs(out, out=t)
-        np.greater(t, self.tau_max, out=self.saturated)  # before clipping
-        np.minimum(out, self.tau_max, out=out)
-        np.maximum(out, self._neg_tau_max, out=out)
-        return out
+        """``compute`` with the vectors given as float lists."""
+        return self.compute(q, dq, q_des, dq_des, g, r)
+
+    def _vec(self, x) -> np.ndarray:
+        a = np.ascontiguousarray(x, dtype=float)
+        if a.shape != self._n:
+            raise ValueError(f"expected shape {self._n}, got {a.shape}")
+        return a
 
     def gravity_only(self, g: np.ndarray) -> np.ndarray:
         np.clip(g, -self.tau_max, self.tau_max, out=self.tau)

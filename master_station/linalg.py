@@ -1,11 +1,12 @@
-"""Small allocation-light linear-algebra helpers for the 1 kHz path."""
+"""Small allocation-light linear-algebra helpers (LAPACK wrappers for off-line use; the 1 kHz path
+uses the kernels in ``core_kernels``)."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.linalg import lapack
+
+from .core_kernels import clamp_wrench as _clamp_wrench_kernel
 
 
 def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -42,15 +43,6 @@ def clamp_norm(x: np.ndarray, limit: float) -> None:
         x *= limit / n
 
 
-def clamp_wrench(fx: float, fy: float, fz: float, tx: float, ty: float, tz: float,
-                 force_max: float, torque_max: float) -> tuple[float, float, float, float, float, float]:
-    """Clamp the force and torque norms of a wrench (directions kept), on floats (cheaper than numpy)."""
-    n = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if n > force_max:
-        c = force_max / n
-        fx, fy, fz = fx * c, fy * c, fz * c
-    n = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if n > torque_max:
-        c = torque_max / n
-        tx, ty, tz = tx * c, ty * c, tz * c
-    return fx, fy, fz, tx, ty, tz
+# clamp_wrench(fx, fy, fz, tx, ty, tz, force_max, torque_max) -> six floats: the force and torque norms
+# clamped (directions kept). The kernel itself (callable from Python), so there is one implementation.
+clamp_wrench = _clamp_wrench_kernel

@@ -24,14 +24,13 @@ the result is then clamped to a maximum force/torque norm.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from math import tanh
 
 import numpy as np
 
 from teleop.config import doc
 
 from .arm_model import ArmModel
-from .linalg import clamp_wrench, spd_solve
+from .core_kernels import observer_update
 
 
 @dataclass(frozen=True)
@@ -52,31 +51,58 @@ class ObserverParams:
 
 
 class MomentumObserver:
-    """eq. 8 at a fixed period; ``update`` expects ``model.update(q, dq)`` to have run for this sample."""
+    """eq. 8 at a fixed period; ``update`` expects ``model.update(q, dq)`` to have run for this sample.
+
+    The arithmetic is ``core_kernels.observer_update``; this class owns its buffers (layout there):
+    ``a``, ``b``, ``fc`` are views of the parameter vector, ``r`` and ``w_ext`` views of the state."""
 
     def __init__(self, model: ArmModel, params: ObserverParams, dt: float) -> None:
         n = model.nv
         self.model, self.params, self.dt = model, params, float(dt)
         self._k_e = np.asarray(params.k_e, dtype=float)
-        self.a = np.exp(-self._k_e * self.dt)  # exp(-K_E dt)
-        self._1ma = 1.0 - self.a
-        self._dt_a = self.dt  # the dt that self.a was computed for
-        self._a_l, self._1ma_l = self.a.tolist(), self._1ma.tolist()
-        self.b = np.asarray(params.friction_viscous, dtype=float)
-        self.fc = np.asarray(params.friction_coulomb, dtype=float)
-        self._b_l, self._fc_l = self.b.tolist(), self.fc.tolist()
-        self.r = np.zeros(n)  # residual r ~ tau_ext (eq. 8) [N m]
-        self.w_ext = np.zeros(6)  # w_ext_hat = [f; tau] at the handle, in O [N, N m]
-        self._p_prev: list[float] = [0.0] * n  # generalised momentum at the previous sample
-        self._Jr = np.zeros(6)
-        self._A = np.zeros((6, 6))
-        self._lam2 = params.damping**2 * np.eye(6)
+        for name in ("k_e", "friction_viscous", "friction_coulomb"):
+            if len(getattr(params, name)) != n:
+                raise ValueError(f"observer.{name} must have {n} entries")
+        self._par = np.zeros(4 * n + 4)
+        self.a = self._par[0:n]  # exp(-K_E dt)
+        self._1ma = self._par[n:2 * n]
+        self.b = self._par[2 * n:3 * n]
+        self.fc = self._par[3 * n:4 * n]
+        self._set_dt(self.dt)
+        self.b[:] = params.friction_viscous
+        self.fc[:] = params.friction_coulomb
+        self._par[4 * n:] = (params.friction_eps, params.damping**2, params.force_max, params.torque_max)
+        self._st = np.zeros(2 * n + 6)
+        self.r = self._st[0:n]  # residual r ~ tau_ext (eq. 8) [N m]
+        self.w_ext = self._st[n:n + 6]  # w_ext_hat = [f; tau] at the handle, in O [N, N m]
+        self._p_prev = self._st[n + 6:]  # generalised momentum at the previous sample
+        self._wk = np.zeros(84 + 2 * n)
         self._started = False
+        self._warm_up(n)
+
+    def _warm_up(self, n: int) -> None:
+        """Compile (or load) the kernel now, on scratch buffers."""
+        m, z = self.model, np.zeros(n)
+        observer_update(m.M, m.C, m.g, m.J, z, z, self.dt, True, self._par.copy(), np.zeros_like(self._st),
+                        np.zeros_like(self._wk))
+
+    def _set_dt(self, dt: float) -> None:
+        self.a[:] = np.exp(-self._k_e * dt)
+        self._1ma[:] = 1.0 - self.a
+        self._dt_a = dt  # the dt that self.a was computed for
 
     def reset(self) -> None:
         self.r[:] = 0.0
         self.w_ext[:] = 0.0
         self._started = False
+
+    def period(self, dt: float | None) -> float:
+        """The sample period to use (None: nominal); refreshes a = exp(-K_E dt) when dt changed by > 1 ns."""
+        if dt is None:
+            return self.dt
+        if dt != self._dt_a and abs(dt - self._dt_a) > 1e-9:
+            self._set_dt(dt)
+        return dt
 
     def update(self, dq: np.ndarray, tau: np.ndarray, dt: float | None = None) -> np.ndarray:
         """One sample with the applied (clipped) joint torque tau; returns w_ext_hat (a live buffer).
@@ -84,41 +110,27 @@ class MomentumObserver:
         ``dt``: measured time since the previous sample (default: the nominal period); with a
         jittery real loop the momentum difference must be divided by the time that really passed.
         """
-        return self.update_lists(dq, dq.tolist(), tau.tolist(), self.model.g.tolist(), dt)
+        m = self.model
+        dq, tau = _vec(dq, m.nv), _vec(tau, m.nv)
+        dt = self.period(dt)
+        self._started = observer_update(m.M, m.C, m.g, m.J, dq, tau, dt, self._started, self._par, self._st,
+                                        self._wk)
+        return self.w_ext
 
     def update_lists(self, dq: np.ndarray, dql: list[float], taul: list[float], gl: list[float],
                      dt: float | None = None) -> np.ndarray:
-        """``update`` with dq also given as floats (dql) and tau, g(q) as floats: the per-joint
-        arithmetic runs on Python floats (on 7-vectors each numpy call costs more than its arithmetic)."""
+        """``update`` with tau and g(q) given as floats (``dql``, the floats of dq, is not needed)."""
         m = self.model
-        if dt is None:
-            dt = self.dt
-        elif dt != self._dt_a and abs(dt - self._dt_a) > 1e-9:
-            self.a = np.exp(-self._k_e * dt)
-            self._1ma = 1.0 - self.a
-            self._a_l, self._1ma_l = self.a.tolist(), self._1ma.tolist()
-            self._dt_a = dt
-        p = np.dot(m.M, dq).tolist()  # p = M(q) dq
-        if not self._started:
-            self._p_prev = p
-            self._started = True
-            return self.w_ext
-        ct = np.dot(dq, m.C).tolist()  # C^T dq (eq. 8), without materialising the transpose
-        eps = self.params.friction_eps
-        # y = (p - p_prev) / dt - tau - C^T dq + g - tau_f,  -tau_f = b dq + f_c tanh(dq / eps)  (nominal friction)
-        # r = a r + (1 - a) y
-        r = [ri * ai + ((pi - ppi) / dt - ti - ci + gi + bi * di + fi * tanh(di / eps)) * oi
-             for ri, ai, oi, pi, ppi, ti, ci, gi, bi, di, fi in zip(
-                 self.r.tolist(), self._a_l, self._1ma_l, p, self._p_prev, taul, ct, gl, self._b_l, dql, self._fc_l,
-                 strict=True)]
-        self.r[:] = r
-        self._p_prev = p  # this sample's momentum becomes the previous one
-        J = m.J
-        A = self._A
-        np.dot(J, J.T, out=A)
-        A += self._lam2
-        np.dot(J, self.r, out=self._Jr)
-        fx, fy, fz, tx, ty, tz = spd_solve(A, self._Jr).tolist()  # (J^T)^# r, damped
-        pr = self.params
-        self.w_ext[:] = clamp_wrench(fx, fy, fz, tx, ty, tz, pr.force_max, pr.torque_max)
+        dq, tau, g = _vec(dq, m.nv), _vec(taul, m.nv), _vec(gl, m.nv)
+        dt = self.period(dt)
+        self._started = observer_update(m.M, m.C, g, m.J, dq, tau, dt, self._started, self._par, self._st,
+                                        self._wk)
         return self.w_ext
+
+
+def _vec(x, n: int) -> np.ndarray:
+    """x as a float64 C-contiguous (n,) array (the kernels do not bounds-check)."""
+    x = np.ascontiguousarray(x, dtype=float)
+    if x.shape != (n,):
+        raise ValueError(f"expected shape ({n},), got {x.shape}")
+    return x

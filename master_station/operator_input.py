@@ -44,6 +44,7 @@ class ScriptedInput:
         self.end_s = end_s
         self._i = 0
         self._engage: bool | None = None
+        self._last: Request | None = None  # the previous answer (immutable: returned again while unchanged)
 
     @classmethod
     def from_profile(cls, data: dict) -> ScriptedInput:
@@ -61,7 +62,10 @@ class ScriptedInput:
             mode = e.mode or mode
             home = home or e.home
         quit_ = self.end_s is not None and t >= self.end_s
-        return Request(engage=self._engage, mode=mode, home=home, quit=quit_)
+        r = self._last
+        if r is None or r.engage is not self._engage or r.mode != mode or r.home is not home or r.quit is not quit_:
+            r = self._last = Request(engage=self._engage, mode=mode, home=home, quit=quit_)
+        return r
 
 
 class InteractiveInput:

@@ -37,6 +37,8 @@ import numpy as np
 
 from teleop.config import doc
 
+from .core_kernels import passivity_damp, passivity_observe, port_damp
+
 
 @dataclass(frozen=True)
 class PassivityParams:
@@ -55,18 +57,25 @@ class PassivityParams:
 
 
 class PassivityController:
-    """PO + PC for the translational and rotational feedback ports; preallocated, no I/O."""
+    """PO + PC for the translational and rotational feedback ports; preallocated, no I/O
+    (``core_kernels.passivity_damp`` / ``passivity_observe``)."""
 
     def __init__(self, params: PassivityParams, dt: float) -> None:
         self.params = params
         self.dt = float(dt)
-        self.energy = np.zeros(2)  # E [J]: translation, rotation (>= 0: passive)
-        self.alpha = np.zeros(2)  # damper gains of the last step [N s/m, N m s/rad]
-        self.dissipated = np.zeros(2)  # energy the damper took out so far [J]
-        self._alpha_max = np.array([params.alpha_max_t, params.alpha_max_r])
+        self._par = np.array([self.dt, params.v_min ** 2, params.alpha_max_t, params.alpha_max_r,
+                              float(params.enabled)])
+        self._st = np.zeros(6)
+        self.energy = self._st[0:2]  # E [J]: translation, rotation (>= 0: passive)
+        self.alpha = self._st[2:4]  # damper gains of the last step [N s/m, N m s/rad]
+        self.dissipated = self._st[4:6]  # energy the damper took out so far [J]
+        self._alpha_max = self._par[2:4]
         self._out = np.zeros(6)
-        self._alpha_max_l = self._alpha_max.tolist()
-        self._alpha_zero = True  # alpha == 0 (nothing to reset, nothing dissipated)
+        self._alpha_zero = True  # alpha == 0 (nothing dissipated)
+        z, st = np.zeros(6), self._st.copy()  # compile / load now
+        passivity_damp(z, z, 1.0, self._par, st, np.zeros(6))
+        passivity_observe(z, z, True, self._par, st)
+        port_damp(z[:3], np.eye(3), z[:3], np.eye(3), True, np.zeros(12), z, 1.0, self._par, st, np.zeros(6))
 
     def reset(self) -> None:
         self.energy[:] = 0.0
@@ -76,34 +85,18 @@ class PassivityController:
     def damp(self, w: np.ndarray, v: np.ndarray, gain: float = 1.0) -> np.ndarray:
         """Wrench to hand on to the intake: w - (alpha / gain) v, so the admittance sees g w - alpha v.
         ``w``, ``v``: port wrench and twist (6,), same frame. Returns a live buffer."""
-        out = self._out
-        out[:] = w
-        if not self._alpha_zero:
-            self.alpha[:] = 0.0
-            self._alpha_zero = True
-        if not self.params.enabled or gain <= 0.0:
-            return out
-        # the two 3-D ports on Python floats (cheaper than numpy for 3-vectors)
-        dt, v_min2 = self.dt, self.params.v_min ** 2
-        wl, vl, energy = w.tolist(), v.tolist(), self.energy.tolist()
-        alpha = [0.0, 0.0]
-        ol = list(wl)
-        for i, k in ((0, 0), (1, 3)):
-            vx, vy, vz = vl[k:k + 3]
-            v2 = vx * vx + vy * vy + vz * vz
-            if v2 < v_min2:
-                continue
-            e_pred = energy[i] - gain * (wl[k] * vx + wl[k + 1] * vy + wl[k + 2] * vz) * dt
-            if e_pred < 0.0:
-                a = min(-e_pred / (v2 * dt), self._alpha_max_l[i])
-                alpha[i] = a
-                c = a / gain
-                ol[k:k + 3] = (ol[k] - c * vx, ol[k + 1] - c * vy, ol[k + 2] - c * vz)
-        if alpha != [0.0, 0.0]:
-            self.alpha[:] = alpha
-            self._alpha_zero = False
-            out[:] = ol
-        return out
+        w, v = _vec6(w), _vec6(v)
+        self._alpha_zero = not passivity_damp(w, v, float(gain), self._par, self._st, self._out)
+        return self._out
+
+    def damp_at_port(self, w: np.ndarray, v_d: np.ndarray, R_d: np.ndarray, om_d: np.ndarray, R_WO: np.ndarray,
+                     rotate: bool, v_ports: np.ndarray, gain: float) -> np.ndarray:
+        """``damp`` with the port twist computed first (one kernel call): v = [dp_d; R_d Om_d] in O into
+        v_ports[:6], R_WO v (W; v itself when not ``rotate``) into v_ports[6:], and w (in W) damped with the
+        W twist. All arguments float64 C arrays of the right shapes (the station's own buffers)."""
+        self._alpha_zero = not port_damp(v_d, R_d, om_d, R_WO, rotate, v_ports, w, gain, self._par, self._st,
+                                         self._out)
+        return self._out
 
     def observe(self, w_applied: np.ndarray | None, v: np.ndarray) -> None:
         """Book the power of the wrench the admittance really received this step (None: port open)."""
@@ -111,13 +104,11 @@ class PassivityController:
             if self.params.reset_when_open:
                 self.reset()
             return
-        dt = self.dt
-        fx, fy, fz, tx, ty, tz = w_applied.tolist()
-        vx, vy, vz, ox, oy, oz = v.tolist()
-        e0, e1 = self.energy.tolist()
-        self.energy[:] = (e0 - (fx * vx + fy * vy + fz * vz) * dt, e1 - (tx * ox + ty * oy + tz * oz) * dt)
-        if not self._alpha_zero:
-            a0, a1 = self.alpha.tolist()
-            d0, d1 = self.dissipated.tolist()
-            self.dissipated[:] = (d0 + a0 * (vx * vx + vy * vy + vz * vz) * dt,
-                                  d1 + a1 * (ox * ox + oy * oy + oz * oz) * dt)
+        passivity_observe(_vec6(w_applied), _vec6(v), not self._alpha_zero, self._par, self._st)
+
+
+def _vec6(x) -> np.ndarray:
+    a = np.ascontiguousarray(x, dtype=float)
+    if a.shape != (6,):
+        raise ValueError(f"expected shape (6,), got {a.shape}")
+    return a

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from master_station.core import ENGAGED, FAULT, MasterCore
+from master_station.core_kernels import port_velocity
 from master_station.operator_input import Request
 from master_station.passivity import PassivityController, PassivityParams
 from schemas import Event, Status, TwistCommand
@@ -77,26 +78,18 @@ class MasterStation:
         # --- passivity wiring (master_station/passivity.py): PO always, PC if params.passivity.enabled
         pp = params.passivity
         self.passivity = PassivityController(pp, core.params.dt) if (pp.enabled or pp.observe) else None
-        self._v_port = np.zeros(6)  # admittance twist [dp_d; R_d Om_d] in O at the start of the step
-        self._v_port_w = np.zeros(6)  # same in W
+        self._v_ports = np.zeros(12)  # admittance twist [dp_d; R_d Om_d] at the start of the step: O, then W
+        self._v_port = self._v_ports[0:6]  # in O
+        self._v_port_w = self._v_ports[6:12]  # in W
         R_WO = np.asarray(core.R_WO, dtype=float)
-        self._R_WO = None if np.array_equal(R_WO, np.eye(3)) else R_WO.tolist()
+        self._rotate = not np.array_equal(R_WO, np.eye(3))
+        self._R_WO = np.ascontiguousarray(R_WO)
+        self._fb_gain = core.params.feedback.gain
 
     def _port_velocity(self) -> None:
-        """v = [dp_d; R_d Om_d] in O and in W (floats: cheaper than numpy for 3-vectors)."""
+        """v = [dp_d; R_d Om_d] in O and in W."""
         a = self.core.admittance
-        vx, vy, vz = a.v_d.tolist()
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = a.R_d.tolist()
-        ox, oy, oz = a.om_d.tolist()
-        wx, wy, wz = r00 * ox + r01 * oy + r02 * oz, r10 * ox + r11 * oy + r12 * oz, r20 * ox + r21 * oy + r22 * oz
-        self._v_port[:] = (vx, vy, vz, wx, wy, wz)
-        if self._R_WO is None:  # R_WO = I
-            self._v_port_w[:] = (vx, vy, vz, wx, wy, wz)
-            return
-        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._R_WO
-        self._v_port_w[:] = (a00 * vx + a01 * vy + a02 * vz, a10 * vx + a11 * vy + a12 * vz,
-                             a20 * vx + a21 * vy + a22 * vz, a00 * wx + a01 * wy + a02 * wz,
-                             a10 * wx + a11 * wy + a12 * wz, a20 * wx + a21 * wy + a22 * wz)
+        port_velocity(a.v_d, a.R_d, a.om_d, self._R_WO, self._rotate, self._v_ports)
 
     def _event(self, severity: str, code: str, text: str, now: int) -> None:
         self.link.send("events", Event(severity=severity, code=code, text=text[:1024]), now)
@@ -134,10 +127,12 @@ class MasterStation:
         age = self.feedback_age_s(now)
         fb = self._fb
         pc = self.passivity
+        core = self.core
         if pc is not None:  # --- passivity wiring: damp the port wrench, then book what was applied
-            self._port_velocity()
-            fb = pc.damp(fb, self._v_port_w, self.core.params.feedback.gain * self.core.feedback.scale)
-        out = self.core.step(js, fb, age, engage=req.engage, mode=req.mode)
+            a = core.admittance  # port twist at the start of the step (O and W), then the damper on it
+            fb = pc.damp_at_port(fb, a.v_d, a.R_d, a.om_d, self._R_WO, self._rotate, self._v_ports,
+                                 self._fb_gain * core.feedback.scale)
+        out = core.step(js, fb, age, engage=req.engage, mode=req.mode)
         if pc is not None:
             pc.observe(out.w_feedback if out.state == ENGAGED else None, self._v_port)
         self.out = out

@@ -40,10 +40,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import pinocchio as pin
 
+from master_station.so3_kernels import exp3, log_so3, matmul3, matmul3_nt
 from teleop.config import doc, load
-from teleop.lie import log_so3
+from teleop.jit import kernel
 
 Kind = Literal["hold", "move", "push", "wrench", "release", "none"]
 Vec3 = tuple[float, float, float]
@@ -77,21 +77,75 @@ def _quintic(s: float) -> float:
     return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
+# wrench codes of the active segment (OperatorHand.prepare -> hand_wrench)
+HAND_ZERO, HAND_CONSTANT, HAND_SPRING, HAND_PUSH = 0, 1, 2, 3
+
+
+@kernel
+def hand_target(p_anchor, R_anchor, ox, oy, oz, rx, ry, rz, s, num):
+    """Intended hand pose: p_target = p_anchor + s offset, R_t = exp(s rot_offset) R_anchor (into num)."""
+    p_t, R_t, E = num[4], num[5:8], num[8:11]
+    p_t[0], p_t[1], p_t[2] = p_anchor[0] + s * ox, p_anchor[1] + s * oy, p_anchor[2] + s * oz
+    exp3(s * rx, s * ry, s * rz, E)
+    matmul3(E, R_anchor, R_t)
+
+
+@kernel
+def hand_wrench(code, num, p, R, twist, w):
+    """[f; tau] on the handle (W-aligned) into w (6,). Spring kinds (hold / move / push):
+        f = k_t (p_target - p) (push: ||f|| <= force_max) - d_t v,   tau = k_r log(R_t R^T) - d_r omega,
+    with twist = [v; omega] of the handle; HAND_CONSTANT: the segment's [force; torque]; HAND_ZERO: 0.
+    num (rows of 3) = [(k_t, d_t, k_r), (d_r, force_max, -), force, torque, p_target, R_t (3 rows),
+    workspace (3 rows)]."""
+    if code == HAND_ZERO:
+        w[:] = 0.0
+        return
+    if code == HAND_CONSTANT:
+        w[0], w[1], w[2] = num[2, 0], num[2, 1], num[2, 2]
+        w[3], w[4], w[5] = num[3, 0], num[3, 1], num[3, 2]
+        return
+    kt, dt_, kr, dr, force_max = num[0, 0], num[0, 1], num[0, 2], num[1, 0], num[1, 1]
+    p_t, R_t, Y = num[4], num[5:8], num[8:11]
+    fx, fy, fz = kt * (p_t[0] - p[0]), kt * (p_t[1] - p[1]), kt * (p_t[2] - p[2])
+    if code == HAND_PUSH:
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if n > force_max:
+            c = force_max / n
+            fx, fy, fz = fx * c, fy * c, fz * c
+    matmul3_nt(R_t, R, Y)
+    rx, ry, rz = log_so3(Y)
+    w[0], w[1], w[2] = fx - dt_ * twist[0], fy - dt_ * twist[1], fz - dt_ * twist[2]
+    w[3], w[4], w[5] = kr * rx - dr * twist[3], kr * ry - dr * twist[4], kr * rz - dr * twist[5]
+
+
 class OperatorHand:
-    """``wrench(t, p, R, v, omega)`` -> [f; tau] on the handle (W-aligned, at the handle)."""
+    """``wrench(t, p, R, v, omega)`` -> [f; tau] on the handle (W-aligned, at the handle).
+
+    ``prepare`` runs the script (segment, grasp anchor, intended pose) in Python; the spring-damper is the
+    kernel ``hand_wrench`` (also called from the arm simulator's own kernel)."""
 
     def __init__(self, params: HandParams | None = None) -> None:
-        self.params = params or HandParams()
+        self.params = pr = params or HandParams()
         self._starts = np.cumsum([0.0] + [s.duration for s in self.params.segments])[:-1]
         self._starts_list = self._starts.tolist()  # for bisect (same values as searchsorted)
         self._p_anchor: np.ndarray | None = None
         self._R_anchor = np.eye(3)
         self.w = np.zeros(6)  # last wrench [N, N m]
-        self.p_target = np.zeros(3)  # last intended hand position (diagnostics) [m]
+        self._num = np.zeros((11, 3))  # hand_wrench's numbers (layout there)
+        self._num[0] = (pr.stiffness_t, pr.damping_t, pr.stiffness_r)
+        self._num[1, 0] = pr.damping_r
+        self.p_target = self._num[4]  # last intended hand position (diagnostics) [m]
+        self._Rt = self._num[5:8]
+        self._Rt[:] = np.eye(3)
+        self._num_i = -1  # segment whose force_max / force / torque are in _num
         self._seg_i = -1  # cached active segment (the script is played forwards)
         self._seg_lo, self._seg_hi = math.inf, -math.inf
         self._Rt_key: tuple | None = None  # (anchor id, segment index, s) of the cached R_t
-        self._Rt = np.eye(3)
+        self._twist = np.zeros(6)
+        # compile / load the kernels now (scratch buffers)
+        hand_target(np.zeros(3), np.eye(3), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._num.copy())
+        for code in (HAND_ZERO, HAND_SPRING):
+            hand_wrench(code, self._num.copy(), np.zeros(3), np.eye(3), self._twist, np.zeros(6))
 
     @classmethod
     def from_toml(cls, path: str | Path, overrides: Iterable[str] = ()) -> OperatorHand:
@@ -120,60 +174,55 @@ class OperatorHand:
             self._seg_hi = st[i + 1] if i + 1 < len(st) else math.inf
         return self._seg_i
 
-    def wrench(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        """[f; tau] on the handle (the live ``self.w`` buffer)."""
-        self.w[:] = self.wrench_values(t, p, R, v.tolist() + omega.tolist())
-        return self.w
-
-    def wrench_values(self, t: float, p: np.ndarray, R: np.ndarray, twist: list[float]) -> tuple[float, ...]:
-        """``wrench`` with the handle twist [v; omega] as six floats; returns the wrench as six floats
-        (``wrench`` also keeps them in ``self.w``)."""
+    def prepare(self, t: float, p: np.ndarray, R: np.ndarray) -> int:
+        """Advance the script to t with the handle at (p, R) (grasp anchoring, intended pose) and return the
+        wrench code for ``hand_wrench(code, self._num, p, R, twist, out)``."""
         i = self._segment_index(t)
         seg = self.params.segments[i]
-        pr, kind = self.params, seg.kind
+        kind = seg.kind
         if kind == "release" or kind == "none":
             self._p_anchor = None
-            return _ZERO6
+            return HAND_ZERO
+        if i != self._num_i:
+            self._num[1, 1] = seg.force_max
+            self._num[2] = seg.force
+            self._num[3] = seg.torque
+            self._num_i = i
         if kind == "wrench":
-            return (*seg.force, *seg.torque)
+            return HAND_CONSTANT
         if self._p_anchor is None:  # grasp: anchor where the handle is
-            self._p_anchor, self._R_anchor = p.copy(), R.copy()
+            self._p_anchor, self._R_anchor = np.array(p, dtype=float, order="C"), np.array(R, dtype=float, order="C")
             self._Rt_key = None
         s = 0.0 if kind == "hold" else 1.0
         if kind == "move":
             s = _quintic((t - self._starts_list[i]) / seg.move_time) if seg.move_time > 0 else 1.0
         key = (id(self._p_anchor), i, s)
         if key != self._Rt_key:  # the intended pose changes only while a move is under way
-            (ax, ay, az), (ox, oy, oz) = self._p_anchor.tolist(), seg.offset
-            self.p_target[:] = (ax + s * ox, ay + s * oy, az + s * oz)
-            rx, ry, rz = seg.rot_offset
-            self._Rt = np.dot(pin.exp3(np.array((s * rx, s * ry, s * rz))), self._R_anchor)  # = exp_so3(.) @ R_a
+            (ox, oy, oz), (rx, ry, rz) = seg.offset, seg.rot_offset
+            hand_target(self._p_anchor, self._R_anchor, ox, oy, oz, rx, ry, rz, s, self._num)
             self._Rt_key = key
-        tx, ty, tz = self.p_target.tolist()
-        px, py, pz = p.tolist()
-        kt = pr.stiffness_t
-        fx, fy, fz = kt * (tx - px), kt * (ty - py), kt * (tz - pz)
-        if kind == "push":
-            n = math.sqrt(fx * fx + fy * fy + fz * fz)
-            if n > seg.force_max:
-                c = seg.force_max / n
-                fx, fy, fz = fx * c, fy * c, fz * c
-        rx, ry, rz = _log_so3(np.dot(self._Rt, R.T))
-        vx, vy, vz, ox, oy, oz = twist
-        dt_, kr, dr = pr.damping_t, pr.stiffness_r, pr.damping_r
-        return (fx - dt_ * vx, fy - dt_ * vy, fz - dt_ * vz, kr * rx - dr * ox, kr * ry - dr * oy, kr * rz - dr * oz)
+        return HAND_PUSH if kind == "push" else HAND_SPRING
+
+    def wrench(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """[f; tau] on the handle (the live ``self.w`` buffer)."""
+        self._twist[0:3] = v
+        self._twist[3:6] = omega
+        p, R = _arr(p, (3,)), _arr(R, (3, 3))
+        hand_wrench(self.prepare(t, p, R), self._num, p, R, self._twist, self.w)
+        return self.w
+
+    def wrench_values(self, t: float, p: np.ndarray, R: np.ndarray, twist: list[float]) -> tuple[float, ...]:
+        """``wrench`` with the handle twist [v; omega] as six floats; returns the wrench as six floats
+        (also kept in ``self.w``)."""
+        self._twist[:] = twist
+        p, R = _arr(p, (3,)), _arr(R, (3, 3))
+        hand_wrench(self.prepare(t, p, R), self._num, p, R, self._twist, self.w)
+        return tuple(self.w.tolist())
 
 
-_ZERO6 = (0.0,) * 6
-
-
-def _log_so3(R: np.ndarray) -> tuple[float, float, float]:
-    """teleop.lie.log_so3 (same formula and branches) in scalar arithmetic (math.acos: the result can
-    differ from log_so3's in the last bit)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-    cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
-    theta = math.acos(cos_t)  # (numpy's arccos, as in log_so3, can differ in the last bit)
-    if theta < 1e-9 or math.pi - theta < 1e-6:
-        return tuple(log_so3(R).tolist())
-    c = theta / (2.0 * math.sin(theta))
-    return c * (r21 - r12), c * (r02 - r20), c * (r10 - r01)
+def _arr(x, shape: tuple[int, ...]) -> np.ndarray:
+    """x as a float64 C-contiguous array of the given shape (the kernels do not bounds-check)."""
+    a = np.ascontiguousarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"expected shape {shape}, got {a.shape}")
+    return a

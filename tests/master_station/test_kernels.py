@@ -1,0 +1,61 @@
+"""The numba kernels' building blocks against their references: pinocchio's exp3 / log3, teleop.lie's
+log_so3, numpy's solvers (the stage kernels are exercised through their classes in the other tests)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from master_station.core_kernels import _lstsq_fallback, lstsq_qr, spd_solve
+from master_station.so3_kernels import exp3, log3, log_so3
+from teleop.lie import log_so3 as lie_log_so3
+
+ANGLES = (0.0, 1e-12, 1e-7, 1e-3, 0.3, 1.5, 3.0, np.pi - 1e-4, np.pi - 1e-8, np.pi)
+
+
+@pytest.mark.parametrize("angle", ANGLES)
+def test_exp3_log3_equal_pinocchio_and_log_so3_equals_teleop_lie(angle):
+    rng = np.random.default_rng(int(1e3 * angle) + 1)
+    R = np.empty((3, 3))
+    for _ in range(20):
+        u = rng.normal(size=3)
+        v = angle * u / np.linalg.norm(u)
+        exp3(v[0], v[1], v[2], R)
+        np.testing.assert_allclose(R, pin.exp3(v), rtol=0.0, atol=1e-15)
+        Rp = pin.exp3(v)
+        np.testing.assert_allclose(log3(Rp), pin.log3(Rp), rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(log_so3(Rp), lie_log_so3(Rp), rtol=0.0, atol=1e-12)
+
+
+def test_solvers_equal_numpy():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        J = rng.normal(size=(6, 7))
+        A = J @ J.T + 1e-4 * np.eye(6)
+        b = rng.normal(size=6)
+        x = np.zeros(6)
+        spd_solve(A, b, np.zeros((6, 6)), x)
+        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+        aug, rhs = np.vstack([J, 0.02 * np.eye(7)]), rng.normal(size=13)
+        ref = np.linalg.lstsq(aug, rhs, rcond=None)[0]
+        x = np.zeros(7)
+        assert lstsq_qr(aug.copy(), rhs.copy(), np.zeros(7), x)
+        np.testing.assert_allclose(x, ref, rtol=1e-10, atol=1e-12)
+        _lstsq_fallback(aug, rhs, x)
+        np.testing.assert_allclose(x, ref, rtol=1e-9, atol=1e-11)
+
+
+def test_degenerate_systems_get_the_min_norm_solution_and_never_raise():
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(6, 7))
+    J[3:] = 0.0  # rank 3: J J^T is singular (an undamped observer / IK at a singularity)
+    A, b = J @ J.T, rng.normal(size=6)
+    x = np.zeros(6)
+    spd_solve(A, b, np.zeros((6, 6)), x)  # Cholesky fails -> min-norm least squares
+    np.testing.assert_allclose(x, np.linalg.lstsq(A, b, rcond=None)[0], rtol=1e-9, atol=1e-12)
+    A[0, 0] = np.nan
+    spd_solve(A, b, np.zeros((6, 6)), x)
+    assert np.all(np.isnan(x))
+    aug = np.zeros((13, 7))  # zero columns: QR reports failure instead of dividing by zero
+    assert not lstsq_qr(aug, np.ones(13), np.zeros(7), np.zeros(7))
