@@ -7,18 +7,16 @@ with F_n so the stick-phase slope mu F_n / v_s stays below ``friction_damping_ma
 1 kHz step stays stable).
 Surfaces: half-spaces (floor, walls) and axis-aligned solid boxes (obstacles).
 
-The arithmetic is on Python floats (a handful of points and surfaces per step: numpy's per-call
-overhead would dominate); :meth:`SurfaceSet.forces` takes and fills (N, 3) arrays, the world's
-per-step path calls :meth:`SurfaceSet.point_force` / :func:`box_normal_depth` on the few points its
-broad phase leaves.
+The maths is in sim_backend/vehicle_kernels.py (``point_force``, ``box_normal_depth``, ``surface_forces``
+and the world's per-step ``contact_stage``, which runs the narrow phase only for the points its broad
+phase leaves); this module holds the surfaces as the arrays those kernels take.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from sim_backend import vehicle_kernels as vk
 from sim_backend.world_config import ContactConfig, ObstacleConfig, PlaneConfig
 
 
@@ -41,8 +39,18 @@ class SurfaceSet:
         self.surface_force = np.zeros((len(self.names), 3))  # force ON the vehicle per surface [N], W
         self.planes = [(*nv, o) for nv, o in zip(self.n.tolist(), self.offset.tolist(), strict=True)]
         self.boxes = [(*c, *h) for c, h in zip(self.box_c.tolist(), self.box_h.tolist(), strict=True)]
-        self._k, self._d, self._mu = float(contact.stiffness), float(contact.damping), float(contact.friction)
-        self._vs, self._fd_max = float(contact.slip_velocity), float(contact.friction_damping_max)
+        # kernel inputs: planes (P, 4) [n, n . point], boxes (M, 6) [centre, half extents], and the contact
+        # constants [k, c, mu, v_s, fd_max, reach_max] (reach_max: set by the world's broad phase)
+        self.plane_array = np.ascontiguousarray(np.concatenate([self.n, self.offset[:, None]], axis=1)
+                                                .reshape(-1, 4))
+        self.box_array = np.ascontiguousarray(np.concatenate([self.box_c, self.box_h], axis=1).reshape(-1, 6))
+        self.constants = np.array([contact.stiffness, contact.damping, contact.friction, contact.slip_velocity,
+                                   contact.friction_damping_max, 0.0], float)
+        vk.surface_forces(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), self.plane_array, self.box_array,
+                          self.constants, np.zeros((1, 3)), self.surface_force)  # warm-up
+        self.surface_force[:] = 0.0
+        vk.point_force(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, self.constants)
+        vk.box_normal_depth(0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0)
 
     def near(self, p: np.ndarray, radius: float) -> bool:
         """Broad phase: could anything within ``radius`` of p touch a surface?"""
@@ -59,57 +67,34 @@ class SurfaceSet:
         """Contact forces on points P (N,3) moving at V (N,3) into F (N,3), world frame. Any contact?
         (``surface_force`` gets the per-surface sums.) Every point against every surface: the
         reference the world's broad phase is checked against."""
-        F[:] = 0.0
-        self.surface_force[:] = 0.0
-        hit = False
-        Vl = V.tolist()
-        for i, ((x, y, z), r) in enumerate(zip(P.tolist(), radii.tolist(), strict=True)):
-            for s, (nx, ny, nz, off) in enumerate(self.planes):
-                gap = nx * x + ny * y + nz * z - off - r
-                if gap < 0.0:
-                    hit = True
-                    f = self.point_force(-gap, nx, ny, nz, *Vl[i])
-                    if f is not None:
-                        F[i] += f
-                        self.surface_force[s] += f
-            for b, (cx, cy, cz, hx, hy, hz) in enumerate(self.boxes):
-                qx, qy, qz = x - cx, y - cy, z - cz
-                if abs(qx) - hx - r < 0.0 and abs(qy) - hy - r < 0.0 and abs(qz) - hz - r < 0.0:
-                    nx, ny, nz, depth = box_normal_depth(qx, qy, qz, hx, hy, hz, r)
-                    if depth > 0.0:
-                        hit = True
-                        f = self.point_force(depth, nx, ny, nz, *Vl[i])
-                        if f is not None:
-                            F[i] += f
-                            self.surface_force[self.n_planes + b] += f
-        return hit
+        P, V, radii = _rows(P, 3), _rows(V, 3), _rows(radii, 1).reshape(-1)
+        n = P.shape[0]
+        if V.shape[0] != n or radii.shape[0] != n or F.shape != (n, 3):
+            raise ValueError("forces: P, V (N, 3), radii (N,) and F (N, 3) must agree")
+        out = F if F.dtype == np.float64 and F.flags.c_contiguous and F.flags.writeable else np.zeros((n, 3))
+        hit = vk.surface_forces(P, V, radii, self.plane_array, self.box_array, self.constants, out,
+                                self.surface_force)
+        if out is not F:
+            F[:] = out
+        return bool(hit)
 
     def point_force(self, depth: float, nx: float, ny: float, nz: float, vx: float, vy: float,
                     vz: float) -> tuple[float, float, float] | None:
         """Force on a sphere penetrating ``depth`` along the outward normal n at velocity v (W);
-        None when the damped normal force would pull (no force)."""
-        vn = nx * vx + ny * vy + nz * vz
-        fn = self._k * depth - self._d * vn
-        if fn <= 0.0:
-            return None
-        tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
-        mu_fn = self._mu * fn
-        v_s = max(self._vs, mu_fn / self._fd_max)  # keep the stick slope stable
-        s = mu_fn / math.sqrt(tx * tx + ty * ty + tz * tz + v_s * v_s)
-        return fn * nx - s * tx, fn * ny - s * ty, fn * nz - s * tz
+        None when the damped normal force would pull (no force). (:func:`vehicle_kernels.point_force`)"""
+        ok, fx, fy, fz = vk.point_force(float(depth), float(nx), float(ny), float(nz), float(vx), float(vy),
+                                        float(vz), self.constants)
+        return (fx, fy, fz) if ok else None
+
+
+def _rows(x: np.ndarray, m: int) -> np.ndarray:
+    """x as a C-contiguous, writeable float64 (N, m) array (the kernels' argument type)."""
+    a = np.ascontiguousarray(x, dtype=float).reshape(-1, m)
+    return a if a.flags.writeable else a.copy()
 
 
 def box_normal_depth(qx: float, qy: float, qz: float, hx: float, hy: float, hz: float,
                      r: float) -> tuple[float, float, float, float]:
-    """Outward normal and penetration of a sphere (centre q relative to the box centre, radius r)."""
-    dx = qx - min(max(qx, -hx), hx)  # q - clip(q, -h, h)
-    dy = qy - min(max(qy, -hy), hy)
-    dz = qz - min(max(qz, -hz), hz)
-    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if dist > 1e-12:
-        return dx / dist, dy / dist, dz / dist, r - dist
-    inside = (hx - abs(qx), hy - abs(qy), hz - abs(qz))  # centre inside: push out through the nearest face
-    k = inside.index(min(inside))
-    normal = [0.0, 0.0, 0.0]
-    normal[k] = 1.0 if (qx, qy, qz)[k] >= 0.0 else -1.0
-    return normal[0], normal[1], normal[2], r + inside[k]
+    """Outward normal and penetration of a sphere (centre q relative to the box centre, radius r)
+    (:func:`vehicle_kernels.box_normal_depth`)."""
+    return vk.box_normal_depth(float(qx), float(qy), float(qz), float(hx), float(hy), float(hz), float(r))

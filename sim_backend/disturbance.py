@@ -1,11 +1,14 @@
-"""External force profiles on the body: a manual pull and seeded wind gusts (world-frame forces)."""
+"""External force profiles on the body: a manual pull and seeded wind gusts (world-frame forces).
+
+The gusts' draws stay with their numpy Generator (same seed, same draws, same order); the per-step sum
+of the active pulses is the kernel :func:`sim_backend.vehicle_kernels.gust_force`.
+"""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from sim_backend.vehicle_kernels import gust_force
 from sim_backend.world_config import GustConfig, PullConfig
 
 
@@ -40,15 +43,26 @@ class ManualPull:
 
 
 class Gusts:
-    """Mean wind + raised-cosine gust pulses at Poisson arrival times, drawn lazily from a seed."""
+    """Mean wind + raised-cosine gust pulses at Poisson arrival times, drawn lazily from a seed.
 
-    def __init__(self, c: GustConfig):
+    ``out``: the (3,) buffer :meth:`force_world` writes (default: its own)."""
+
+    def __init__(self, c: GustConfig, out: np.ndarray | None = None):
         self.c = c
         self.rng = np.random.default_rng(c.seed)
         self.mean = np.asarray(c.mean_force_world, float)
-        self.active: list[tuple[float, float, np.ndarray]] = []  # (t0, duration, peak force vector)
+        self._g = np.zeros((8, 5))  # active pulses [t0, duration, peak force vector (3)], the first _n rows
+        self._n = 0
         self.t_next = self._interval()
-        self._f = np.zeros(3)
+        if out is not None and not (out.shape == (3,) and out.dtype == np.float64 and out.flags.c_contiguous):
+            raise ValueError("out: a contiguous float64 (3,) array")
+        self._f = np.zeros(3) if out is None else out
+        gust_force(0.0, self.mean, self._g, 0, self._f)  # warm-up (no pulses: the mean)
+
+    @property
+    def active(self) -> list[tuple[float, float, np.ndarray]]:
+        """The active pulses as (t0, duration, peak force vector)."""
+        return [(float(r[0]), float(r[1]), r[2:].copy()) for r in self._g[:self._n]]
 
     def _interval(self) -> float:
         return float(self.rng.exponential(1.0 / self.c.rate)) if self.c.rate > 0 else float("inf")
@@ -65,14 +79,11 @@ class Gusts:
     def force_world(self, t: float) -> np.ndarray:
         """Gust force at time t (call with non-decreasing t)."""
         while t >= self.t_next:
-            self.active.append(self._new_gust(self.t_next))
+            t0, dur, peak = self._new_gust(self.t_next)
+            if self._n == len(self._g):
+                self._g = np.concatenate([self._g, np.zeros_like(self._g)])
+            self._g[self._n] = (t0, dur, *peak.tolist())
+            self._n += 1
             self.t_next += self._interval()
-        self._f[:] = self.mean
-        keep = []
-        for t0, dur, peak in self.active:
-            x = (t - t0) / dur
-            if x < 1.0:
-                self._f += 0.5 * (1.0 - math.cos(2.0 * math.pi * x)) * peak
-                keep.append((t0, dur, peak))
-        self.active = keep
+        self._n = gust_force(float(t), self.mean, self._g, self._n, self._f)
         return self._f

@@ -3,12 +3,15 @@
 Each object exposes ``handle_world()`` (where the hook can capture it) and, while hooked,
 ``hooked_force(tip, v_tip, dt)``: the force on the tool tip in W [N] (it also advances the object).
 The box, once hooked, becomes a rigid payload of the vehicle (see :class:`Box`).
+The cart's and the plug's per-step maths is in sim_backend/vehicle_kernels.py (``cart_advance``,
+``cart_hooked``, ``plug_hooked``); ``handle_xyz()`` is the handle as floats for the hook's broad phase.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from sim_backend.vehicle_kernels import cart_advance, cart_hooked, plug_hooked
 from sim_backend.world_config import BoxConfig, CartConfig, HookConfig, PlugConfig
 
 G = 9.81
@@ -23,40 +26,56 @@ class Cart:
         self.hook = hook
         self.u = np.asarray(c.rail_world, float) / np.linalg.norm(c.rail_world)
         self.h0 = np.asarray(c.handle_world, float)
-        self.s = 0.0  # position along the rail from the start [m]
-        self.sdot = 0.0  # speed along the rail [m/s]
+        self._state = np.zeros(2)  # [s: position along the rail from the start [m], sdot: speed [m/s]]
+        # kernel parameters [mass, rolling_friction, viscous, travel_lo, travel_hi, k_hook, d_hook, h0, u]
+        self._par = np.array([c.mass, c.rolling_friction, c.viscous, *c.travel, hook.stiffness, hook.damping,
+                              *self.h0, *self.u], float)
+        self._h0l, self._ul = tuple(self.h0.tolist()), tuple(self.u.tolist())
+        self._f_tip = np.zeros(3)
         self.last_force = np.zeros(3)  # hook force on the cart [N], W
+        self._unloaded = True  # last_force is zero (no hook force since the last free step)
+        cart_advance(self._state, self._par, 0.0, 0.0)  # warm-up (at rest: no change)
+        cart_hooked(self._state.copy(), self._par, self.h0, np.zeros(3), 0.0, np.zeros(3))
+
+    @property
+    def s(self) -> float:
+        """Position along the rail from the start [m]."""
+        return float(self._state[0])
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self._state[0] = value
+
+    @property
+    def sdot(self) -> float:
+        """Speed along the rail [m/s]."""
+        return float(self._state[1])
+
+    @sdot.setter
+    def sdot(self, value: float) -> None:
+        self._state[1] = value
 
     def handle_world(self) -> np.ndarray:
         return self.h0 + self.s * self.u
 
+    def handle_xyz(self) -> tuple[float, float, float]:
+        """:meth:`handle_world` as floats."""
+        s, (hx, hy, hz), (ux, uy, uz) = self.s, self._h0l, self._ul
+        return hx + s * ux, hy + s * uy, hz + s * uz
+
     def hooked_force(self, tip: np.ndarray, v_tip: np.ndarray, dt: float) -> np.ndarray:
-        k, d = self.hook.stiffness, self.hook.damping
-        f_tip = -k * (tip - self.handle_world()) - d * (v_tip - self.sdot * self.u)
-        self.last_force = -f_tip
-        self._advance(float(self.last_force @ self.u), dt)
-        return f_tip
+        f = self._f_tip
+        cart_hooked(self._state, self._par, _vec3(tip), _vec3(v_tip), float(dt), f)
+        self.last_force = -f
+        self._unloaded = False
+        return f.copy()
 
     def free_step(self, dt: float) -> None:
+        if self._unloaded and self._state[1] == 0.0:
+            return  # at rest and unloaded: rolling resistance holds it (cart_advance would change nothing)
         self.last_force = np.zeros(3)
-        self._advance(0.0, dt)
-
-    def _advance(self, f_rail: float, dt: float) -> None:
-        c = self.c
-        roll = c.rolling_friction * c.mass * G
-        drive = f_rail - c.viscous * self.sdot
-        if abs(self.sdot) < 1e-6 and abs(drive) <= roll:
-            self.sdot = 0.0  # static: rolling resistance holds the cart
-            return
-        sign = np.sign(self.sdot) if abs(self.sdot) >= 1e-6 else np.sign(drive)
-        acc = (drive - roll * sign) / c.mass
-        new = self.sdot + acc * dt
-        self.sdot = 0.0 if self.sdot != 0.0 and new * self.sdot < 0.0 else new  # friction cannot reverse
-        self.s += self.sdot * dt
-        lo, hi = c.travel
-        if not lo <= self.s <= hi:
-            self.s = min(max(self.s, lo), hi)
-            self.sdot = 0.0
+        self._unloaded = True
+        cart_advance(self._state, self._par, 0.0, float(dt))
 
 
 class Plug:
@@ -72,17 +91,25 @@ class Plug:
         self.axis = axis / np.linalg.norm(axis)
         self.detached = False
         self.t_detach = float("nan")
+        plug_hooked(self.handle, np.zeros(3), self.handle, self.axis, 0.0, 0.0, np.zeros(3))  # warm-up
         self.peak_force = 0.0  # largest pull out of the socket seen while seated [N]
 
     def handle_world(self) -> np.ndarray:
         return self.handle
 
+    def handle_xyz(self) -> tuple[float, float, float]:
+        """:meth:`handle_world` as floats."""
+        x, y, z = self.handle.tolist()
+        return x, y, z
+
     def hooked_force(self, tip: np.ndarray, v_tip: np.ndarray, dt: float) -> np.ndarray:
         if self.detached:
             self.handle[:] = tip
             return -self.c.mass * G * E3
-        f_tip = -self.hook.stiffness * (tip - self.handle) - self.hook.damping * v_tip
-        pull = -float(np.dot(f_tip, self.axis))  # the plug feels -f_tip; its component out of the socket
+        f_tip = np.empty(3)
+        # the plug feels -f_tip; pull: its component out of the socket
+        pull = plug_hooked(_vec3(tip), _vec3(v_tip), self.handle, self.axis, float(self.hook.stiffness),
+                           float(self.hook.damping), f_tip)
         self.peak_force = max(self.peak_force, pull)
         if pull > self.c.break_force:
             self.detached = True
@@ -116,6 +143,11 @@ class Box:
     def handle_world(self) -> np.ndarray:
         return self.center + (0.5 * self.c.size[2] + self.c.handle_height) * E3
 
+    def handle_xyz(self) -> tuple[float, float, float]:
+        """:meth:`handle_world` as floats."""
+        x, y, z = self.center.tolist()
+        return x + 0.0, y + 0.0, z + (0.5 * self.c.size[2] + self.c.handle_height)
+
     def attach(self, p_world: np.ndarray, R_world_body: np.ndarray) -> None:
         Rt = R_world_body.T
         self.com_body = Rt @ (self.center - p_world)
@@ -141,3 +173,11 @@ class Box:
     def release(self) -> None:
         self.state = "resting"
         self._rest_time = 0.0
+
+
+def _vec3(x) -> np.ndarray:
+    """x as a C-contiguous, writeable float64 (3,) array (the kernels' argument type)."""
+    a = np.ascontiguousarray(x, dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f"expected a 3-vector, got shape {a.shape}")
+    return a if a.flags.writeable else a.copy()

@@ -6,13 +6,17 @@ is added to the body inertia while it is attached. Pinocchio's free-flyer veloci
 (body) twist ``[R^T p_dot; omega]``; :meth:`v_world` converts for world-frame outputs.
 
 Integration is semi-implicit Euler on the Lie group: ``v += aba(q, v, tau) dt`` then
-``q = integrate(q, v dt)``.
+``q = integrate(q, v dt)``: pinocchio computes the dynamics (``aba``) and the Lie-group step
+(``integrate``); the array glue in between is the kernels ``semi_implicit_velocity`` and
+``commit_state`` (sim_backend/vehicle_kernels.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
+from sim_backend.vehicle_kernels import commit_state, quat_to_rot, rotation_from_q, semi_implicit_velocity
 
 
 def free_flyer_model(mass: float, inertia: np.ndarray, com_body: np.ndarray) -> pin.Model:
@@ -24,12 +28,11 @@ def free_flyer_model(mass: float, inertia: np.ndarray, com_body: np.ndarray) -> 
 
 
 def rotation_tuple(x: float, y: float, z: float, w: float) -> tuple[float, ...]:
-    """Row-major rotation matrix of the unit quaternion (x, y, z, w)."""
-    return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    )
+    """Row-major rotation matrix of the unit quaternion (x, y, z, w)
+    (:func:`sim_backend.vehicle_kernels.quat_to_rot`)."""
+    R = np.empty((3, 3))
+    quat_to_rot(float(x), float(y), float(z), float(w), R)
+    return tuple(R.ravel().tolist())
 
 
 class RigidBody:
@@ -45,9 +48,14 @@ class RigidBody:
         self.a = np.zeros(6)
         self._tau = np.zeros(6)
         self._R = np.eye(3)
-        self._R_flat = self._R.reshape(9)  # a view: one flat write refreshes R
         self._vdt = np.zeros(6)
         self._R_valid = True
+        self._no_ring = np.zeros((1, 1))
+        # warm-up: compile or load the kernels now, not in the first step (no state change)
+        semi_implicit_velocity(self.a, self._tau, self._vdt, 0.0)
+        commit_state(self.q, self.q, self.v, self._no_ring, -1, 0.0)
+        rotation_from_q(self.q, self._R)
+        quat_to_rot(0.0, 0.0, 0.0, 1.0, np.empty((3, 3)))
 
     # --- state ---------------------------------------------------------------------------
     def set_state(self, p_world, R_world_body, v_world, omega_body) -> None:
@@ -70,7 +78,7 @@ class RigidBody:
         return self._R
 
     def _update_R(self) -> None:
-        self._R_flat[:] = rotation_tuple(*self.q[3:].tolist())
+        rotation_from_q(self.q, self._R)
         self._R_valid = True
 
     def v_world(self) -> np.ndarray:
@@ -94,18 +102,33 @@ class RigidBody:
         self.model.inertias[1] = self._base_inertia
 
     # --- dynamics ------------------------------------------------------------------------
-    def step(self, dt: float, wrench_body: np.ndarray) -> None:
-        """Advance by dt under the body wrench [f; tau] (B1 axes, about the B1 origin) plus gravity."""
-        if type(wrench_body) is not np.ndarray or wrench_body.dtype != np.float64:
+    def step(self, dt: float, wrench_body: np.ndarray, ring: np.ndarray | None = None, slot: int = -1,
+             t_ring: float = 0.0) -> None:
+        """Advance by dt under the body wrench [f; tau] (B1 axes, about the B1 origin) plus gravity.
+
+        With ``ring`` (a sensor ring, :class:`~sim_backend.sensors.SensorModel`), its row ``slot`` gets
+        [t_ring, q, v] of the new state in the same kernel call."""
+        if type(wrench_body) is not np.ndarray or wrench_body.dtype != np.float64 or wrench_body.shape != (6,):
             self._tau[:] = wrench_body
             wrench_body = self._tau
+        dt = float(dt)
+        if ring is None:
+            self.advance(dt, wrench_body, self._no_ring, -1, 0.0)
+            return
+        slot = int(slot)
+        if not (type(ring) is np.ndarray and ring.dtype == np.float64 and ring.ndim == 2 and ring.flags.c_contiguous
+                and ring.shape[1] >= 15 and slot < ring.shape[0]):
+            raise ValueError("ring: a C-contiguous float64 (n, >= 15) array, slot < n")
+        self.advance(dt, wrench_body, ring, slot, float(t_ring))
+
+    def advance(self, dt: float, wrench_body: np.ndarray, ring: np.ndarray, slot: int, t_ring: float) -> None:
+        """:meth:`step` for checked arguments: wrench_body a float64 (6,) array, ring a C-contiguous float64
+        (n, >= 15) array and slot < n (slot < 0: nothing written)."""
         a = pin.aba(self.model, self.data, self.q, self.v, wrench_body)  # a fresh array
         self.a = a
         vdt = self._vdt
-        np.multiply(a, dt, out=vdt)
-        self.v += vdt
-        np.multiply(self.v, dt, out=vdt)
-        self.q[:] = pin.integrate(self.model, self.q, vdt)
+        semi_implicit_velocity(a, self.v, vdt, dt)  # v += a dt; vdt = v dt
+        commit_state(pin.integrate(self.model, self.q, vdt), self.q, self.v, ring, slot, t_ring)
         self._R_valid = False  # R is refreshed from q when next read
 
     def energy(self) -> float:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aerial_station.vehicle import VehicleParams
+from sim_backend.vehicle_kernels import actuator_setpoint, actuator_step
 
 
 @dataclass
@@ -32,8 +33,10 @@ class ClipStats:
 class ActuatorBank:
     """n_r rotors + n_r tilt servos, stepped at the physics rate.
 
-    ``thrust`` / ``tilt`` (and the setpoints) are the two rows of one (2, n_r) array each, so a physics
-    step is a handful of whole-array operations; setpoints are checked on Python floats (200 Hz)."""
+    ``thrust`` / ``tilt`` and the setpoints are the rows of one (4, n_r) array; a physics
+    step is the kernel :func:`~sim_backend.vehicle_kernels.actuator_step` on them (the vehicle sim calls
+    it inside its fused step kernel with :attr:`step_constants`); setpoints are checked on Python
+    floats (200 Hz)."""
 
     def __init__(self, params: VehicleParams):
         n = params.n_rotors
@@ -43,16 +46,22 @@ class ActuatorBank:
         self.tau_rotor = params.rotor_time_constant
         self.tau_tilt = params.tilt_time_constant
         self.rate_max = params.tilt_rate_max
-        self._x = np.zeros((2, n))  # [thrust; tilt] states
-        self._sp = np.zeros((2, n))  # [thrust; tilt] clipped, finite setpoints
+        self._xs = np.zeros((4, n))  # [thrust; tilt] states, then [thrust; tilt] clipped, finite setpoints
+        self._x, self._sp = self._xs[:2], self._xs[2:]  # (2, n) views
         self.thrust, self.tilt = self._x  # rotor thrust state [N], servo angle state [rad] (row views)
         self.thrust_sp, self.tilt_sp = self._sp
-        self._d = np.zeros((2, n))  # step increments (scratch)
-        self._d_tilt = self._d[1]
         self._dt = math.nan  # dt the step constants below were computed for
-        self._alpha = np.zeros((2, 1))  # [a_T; a_s] first-order gains for that dt
-        self._lim = self._neg_lim = 0.0
+        # [a_T, a_s, lim]: first-order gains 1 - exp(-dt / tau) of the rotors and servos, and the servo
+        # step limit tilt_rate_max dt, for that dt
+        self.step_constants = np.zeros(3)
         self.stats = ClipStats(last_clipped_mask=(False,) * n)
+        self.prepare(1e-3)
+        self._cmd = np.zeros((2, n))  # the latest command as floats (non-finite elements as given)
+        self._clipped = np.zeros(n, dtype=np.bool_)
+        # warm-up: compile or load the kernels now (no change: zero gains; the setpoints rewritten as they are)
+        actuator_step(self._xs, 0.0, 0.0, 0.0)
+        self._cmd[:] = self._sp
+        actuator_setpoint(self._cmd, self._xs, self.T_min, self.T_max, self._clipped)
 
     def reset(self, thrust: np.ndarray, tilt: np.ndarray) -> None:
         """Set states and setpoints (e.g. to a hover trim) without counting anything."""
@@ -61,53 +70,46 @@ class ActuatorBank:
         self._x[:] = self._sp
 
     def write_setpoint(self, thrust: np.ndarray, tilt: np.ndarray) -> None:
-        """Accept setpoints: non-finite elements rejected, thrust clipped, both reported in ``stats``."""
+        """Accept setpoints: non-finite elements rejected, thrust clipped, both reported in ``stats``
+        (:func:`~sim_backend.vehicle_kernels.actuator_setpoint`)."""
         s = self.stats
         s.commands += 1
-        n = self.n
+        n, cmd = self.n, self._cmd
         try:
-            Tl = _floats(thrust, n)
-            al = _floats(tilt, n)
+            _load(cmd[0], thrust, n)
+            _load(cmd[1], tilt, n)
         except (TypeError, ValueError):  # wrong shape / not numbers: reject the whole command
-            Tl = al = [math.nan] * n
-        fin = math.isfinite
-        if all(map(fin, Tl)) and all(map(fin, al)):  # the usual case
-            s.last_nonfinite = False
-        else:  # a non-finite element keeps that actuator's last finite setpoint
-            s.last_nonfinite = True
+            cmd[:] = math.nan
+        code = actuator_setpoint(cmd, self._xs, self.T_min, self.T_max, self._clipped)
+        s.last_nonfinite = code & 1 == 1
+        if s.last_nonfinite:
             s.nonfinite += 1
-            Tl = [x if fin(x) else old for x, old in zip(Tl, self.thrust_sp.tolist(), strict=True)]
-            al = [x if fin(x) else old for x, old in zip(al, self.tilt_sp.tolist(), strict=True)]
-        lo, hi = self.T_min, self.T_max
-        mask = tuple([x < lo or x > hi for x in Tl])
-        s.last_thrust_clipped = True in mask
+        s.last_thrust_clipped = code & 2 == 2
         if s.last_thrust_clipped:
             s.thrust_clipped += 1
-        s.last_clipped_mask = mask
-        self.thrust_sp[:] = [min(max(x, lo), hi) for x in Tl]  # = np.clip(thrust, T_min, T_max)
-        # continuous servos: an angle is kept as given (finite), wrapped into (-pi, pi] about the servo
-        # angle: the equivalent angle (mod 2 pi) closest to it
-        sin, cos, atan2 = math.sin, math.cos, math.atan2
-        self.tilt_sp[:] = [x + atan2(sin(d := a - x), cos(d)) for a, x in zip(al, self.tilt.tolist(), strict=True)]
+        s.last_clipped_mask = tuple(self._clipped.tolist())
+
+    def prepare(self, dt: float) -> np.ndarray:
+        """The step constants for dt (computed once per dt: they depend on dt only)."""
+        if dt != self._dt:
+            self._dt = dt
+            c = self.step_constants
+            c[0] = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
+            c[1] = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
+            c[2] = self.rate_max * dt
+        return self.step_constants
 
     def step(self, dt: float) -> None:
-        """Advance the rotor lags and the servo responses by dt (exact first-order discretisation)."""
-        if dt != self._dt:  # the discretisation constants depend on dt only: computed once per dt
-            self._dt = dt
-            self._alpha[0, 0] = 1.0 - math.exp(-dt / self.tau_rotor) if self.tau_rotor > 0 else 1.0
-            self._alpha[1, 0] = 1.0 - math.exp(-dt / self.tau_tilt) if self.tau_tilt > 0 else 1.0
-            self._lim = self.rate_max * dt
-            self._neg_lim = -self._lim
-        d, dt_ = self._d, self._d_tilt
-        np.subtract(self._sp, self._x, out=d)
-        d *= self._alpha  # thrust stays within the clipped setpoints' hull
-        np.minimum(dt_, self._lim, out=dt_)  # servo rate limit
-        np.maximum(dt_, self._neg_lim, out=dt_)
-        self._x += d
+        """Advance the rotor lags and the servo responses by dt (exact first-order discretisation:
+        thrust += a_T (sp - thrust), which stays within the clipped setpoints' hull; tilt +=
+        a_s (sp - tilt) limited to +-tilt_rate_max dt)."""
+        c = self.prepare(float(dt))
+        actuator_step(self._xs, c[0], c[1], c[2])
 
 
-def _floats(x: np.ndarray, n: int) -> list[float]:
-    """x as a list of n floats (raises TypeError / ValueError if it is not n numbers)."""
-    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
-        return x.tolist()
-    return np.asarray(x, dtype=float).reshape(n).tolist()
+def _load(row: np.ndarray, x: np.ndarray, n: int) -> None:
+    """row[:] = x as n floats (raises TypeError / ValueError if it is not n numbers)."""
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64:
+        row[:] = x
+    else:
+        row[:] = np.asarray(x, dtype=float).reshape(n)

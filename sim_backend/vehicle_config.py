@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from aerial_station.vehicle import VehicleParams
+from sim_backend import vehicle_kernels
 from teleop import config as cfg
 from teleop.config import doc
 
@@ -40,9 +41,14 @@ class MismatchConfig:
             raise ValueError("battery_sag_per_min >= 0 and 0 < battery_sag_floor <= 1")
 
     def thrust_factor(self, t: float) -> float:
-        """Real thrust per commanded rotor thrust at flight time t [s]."""
-        sag = max(self.battery_sag_floor, 1.0 - self.battery_sag_per_min * t / 60.0)
-        return self.thrust_scale * sag
+        """Real thrust per commanded rotor thrust at flight time t [s]: the thrust coefficient times the
+        battery sag (:func:`sim_backend.vehicle_kernels.thrust_factor`, also called by the vehicle
+        step with :meth:`thrust_factor_constants`)."""
+        return vehicle_kernels.thrust_factor(float(t), *self.thrust_factor_constants())
+
+    def thrust_factor_constants(self) -> tuple[float, float, float]:
+        """(thrust_scale, battery_sag_per_min, battery_sag_floor) as floats."""
+        return float(self.thrust_scale), float(self.battery_sag_per_min), float(self.battery_sag_floor)
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,11 @@ the nominal params: :meth:`VehicleSim.controller_params`). Physics advances only
 :meth:`step` / :meth:`advance_to`, called by a stepped clock (lockstep) or paced by the wall clock
 by the caller. :meth:`read_state` returns the *measured* state (noise, latency, actuator feedback);
 :meth:`truth` is ground truth for metrics and plots only -- never feed it to a controller.
+
+One step is three kernel calls around pinocchio (sim_backend/vehicle_kernels.py):
+``vehicle_forces`` (actuators, produced thrust, allocation, attitude, world contact, pulls, gusts)
+-> ``pin.aba`` -> ``semi_implicit_velocity`` -> ``pin.integrate`` -> ``commit_state`` (which also
+writes the sensor ring); the hook, the objects and the failsafe hold run in Python when active.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import numpy as np
 
 from aerial_station.allocation import Allocation
 from aerial_station.vehicle import VehicleParams, load_vehicle
+from sim_backend import vehicle_kernels as vk
 from sim_backend.rigid_body import RigidBody
 from sim_backend.rotors import ActuatorBank, ClipStats
 from sim_backend.sensors import SensorModel
@@ -73,21 +79,29 @@ class VehicleSim:
             world = World(world, self.params)
         self.world = world
         self._payload_version = 0
-        self.w_act = np.zeros(6)
+        self._wrench = np.zeros((2, 6))  # [w_act; w_act + w_ext] of the step ([f; tau], B1)
+        self.w_act = self._wrench[0]  # the rotors' wrench
+        self._w_total = self._wrench[1]
         # the world's wrench buffer (refreshed by World.update every step)
         self.w_ext = world.wrench_body if world is not None else np.zeros(6)
-        self._w = np.zeros(6)
         n = self.params.n_rotors
-        self._thrust_real = np.zeros(n)  # produced thrust (scratch; truth() recomputes it)
-        self._tf = 0.0  # thrust factor of the latest step (0 before the first: no thrust produced yet)
+        # [produced thrust; T cos(tilt); T sin(tilt)] of the step (kernel scratch; truth() recomputes T)
+        self._rotor = np.zeros((3, n))
         # allocation w = B [T_1 cos, T_1 sin, ...] (Allocation.rotors_to_wrench) with the columns of B
         # grouped as [cos columns | sin columns], so that [T cos; T sin] is one (2, n) product
         self._B2 = np.ascontiguousarray(np.concatenate([self.alloc.B[:, 0::2], self.alloc.B[:, 1::2]], axis=1))
-        self._cs = np.zeros((2, n))  # [cos(tilt); sin(tilt)]
-        self._cos, self._sin = self._cs
-        self._planar = np.zeros((2, n))  # [T cos(tilt); T sin(tilt)]
-        self._planar_flat = self._planar.reshape(2 * n)  # a view
-        self._thrust_factor = c.mismatch.thrust_factor
+        if self._B2.shape != (6, 2 * n) or self.actuators._xs.shape != (4, n):
+            raise ValueError("allocation and actuators disagree on the rotor count")
+        # [thrust_scale, sag_per_min, sag_floor] of the thrust factor, and the factor of the latest step
+        # (written by the kernel; 0 before the first step: no thrust produced yet)
+        self._tf_c = np.array([*c.mismatch.thrust_factor_constants(), 0.0])
+        c.mismatch.thrust_factor(0.0)  # warm-up (truth() calls it)
+        if world is not None:
+            self._world_args = world.contact_args()
+        else:  # placeholders of the right types (never read: world_mode 0)
+            self._world_args = (np.zeros((1, 5)), np.zeros((0, 4)), np.zeros((0, 6)), np.zeros(6), np.zeros((1, 8)),
+                                np.zeros((0, 4)), np.zeros(6))
+        self._ext = world.ext_forces if world is not None else np.zeros((1, 7))
         self._holding = False
         self._hold_p = np.zeros(3)
         self._hold_R = np.eye(3)
@@ -102,6 +116,13 @@ class VehicleSim:
             T, tilt = self.hover_estimate(R0)
             self.actuators.reset(T, tilt)
         self.sensors.push_body(0.0, self.body.q, self.body.v)
+        # the step kernel's array arguments (all preallocated; see vehicle_kernels.vehicle_forces)
+        a, b = self.actuators, self.body
+        self._forces_args = (a._xs, a.step_constants, self._tf_c, self._B2, self._rotor, self._wrench, b.q, b.v,
+                             b._R, *self._world_args, self._ext, self.w_ext)
+        # warm-up: compile or load the step kernel now (on copies of everything it writes)
+        vk.vehicle_forces(0.0, 0, 0, a._xs.copy(), a.step_constants, self._tf_c.copy(), self._B2, self._rotor,
+                          self._wrench.copy(), b.q, b.v, b._R.copy(), *self._world_args, self._ext, self.w_ext.copy())
 
     @classmethod
     def from_scenario(cls, path: str | Path, vehicle: VehicleParams | None = None,
@@ -117,40 +138,40 @@ class VehicleSim:
         return self.k * self.dt
 
     def step(self) -> None:
-        """One physics step of ``dt``."""
-        b, a, dt = self.body, self.actuators, self.dt
+        """One physics step of ``dt``: actuators, produced thrust, allocation and the world's wrench
+        (one kernel; the hook and the objects in Python when they can act), the rigid-body step under
+        w_act + w_ext (pinocchio), and the new state into the sensor ring."""
+        b, dt = self.body, self.dt
         t = self.k * dt
         if self._holding:
             self._hold_update()
-        a.step(dt)
-        # produced thrust, then the allocation B [T cos(theta); T sin(theta)] into preallocated buffers
-        tf = self._tf = self._thrust_factor(t)
-        if tf == 1.0:  # x * 1.0 == x: no product needed
-            thrust = a.thrust
-        else:
-            thrust = self._thrust_real
-            np.multiply(a.thrust, tf, out=thrust)
-        np.cos(a.tilt, out=self._cos)
-        np.sin(a.tilt, out=self._sin)
-        np.multiply(self._cs, thrust, out=self._planar)
-        w_act = self.w_act
-        np.matmul(self._B2, self._planar_flat, out=w_act)
+        if self.actuators._dt != dt:
+            self.actuators.prepare(dt)
         world = self.world
-        if world is not None:
-            v = b.v
-            world.update(t, dt, b.q[:3], b.R_world_body, None, v[3:], v_body=v[:3])  # fills w_ext
+        if world is None:
+            vk.vehicle_forces(t, 0, 0, *self._forces_args)
+            w = self.w_act
+        else:
+            q = b.q
+            mode = 2 if world.passive else world.prepare(t, q[0], q[1], q[2])
+            code = vk.vehicle_forces(t, mode, world.n_ext, *self._forces_args)
+            b._R_valid = True  # the kernel refreshed R from q
+            if mode == 2:  # the kernel finished the world's wrench
+                world.finish_contact_only(t, dt, code)
+                w = self._w_total if code & 2 else self.w_act
+            else:  # the hook / box stages finish w_ext after the kernel
+                v = b.v
+                world.finish(t, dt, q[:3], b._R, None, v[3:], v[:3], bool(code & 1), mode, False)
+                if world.wrench_nonzero:
+                    np.add(self.w_act, self.w_ext, out=self._w_total)
+                    w = self._w_total
+                else:
+                    w = self.w_act
             if world.payload_version != self._payload_version:
                 self._apply_payload()
-            if world.wrench_nonzero:
-                w = self._w
-                np.add(w_act, self.w_ext, out=w)
-            else:
-                w = w_act
-        else:
-            w = w_act
-        b.step(dt, w)
+        s = self.sensors
         self.k += 1
-        self.sensors.push_body(self.k * dt, b.q, b.v)
+        b.advance(dt, w, s.ring, s.next_slot(), self.k * dt)
 
     def advance_to(self, t: float) -> int:
         """Step until the sim time reaches t (to the nearest step); returns the number of steps."""
@@ -252,7 +273,7 @@ class VehicleSim:
         s = a.stats
         return SimTruth(
             t=self.t, p_world=b.p_world.copy(), v_world=b.v_world(), R_world_body=b.R_world_body.copy(),
-            omega_body=b.omega_body.copy(), thrust=a.thrust * self._tf, thrust_state=a.thrust.copy(),
+            omega_body=b.omega_body.copy(), thrust=a.thrust * self._tf_c[3], thrust_state=a.thrust.copy(),
             tilt=a.tilt.copy(), wrench_actuators_body=self.w_act.copy(), wrench_ext_body=self.w_ext.copy(),
             mass=b.mass, thrust_factor=self.config.mismatch.thrust_factor(self.t), holding=self._holding,
             fault=self._fault, clip=ClipStats(**vars(s)),

@@ -6,6 +6,13 @@ wrench ``[f_B1; tau_B1]`` about the B1 origin. Contact points (B1): the tool tip
 its bottom too. A hooked box is a rigid payload (``payload()`` / ``payload_version``), applied by the
 vehicle sim to the body inertia. :meth:`World.state` reports interaction forces and object states
 for metrics only.
+
+The per-step contact maths (narrow phase, penalty and friction forces, the body wrench of the point
+forces, pulls and gusts) is the kernels of sim_backend/vehicle_kernels.py (``contact_stage``,
+``wrench_stage``), on the arrays this class preallocates; the vehicle sim runs them inside its fused
+step kernel (:meth:`World.prepare`, then :meth:`World.finish` / :meth:`World.finish_contact_only`).
+The hook's capture logic, the box's states, the pull profiles and the gusts' draws stay in Python
+(the cart, plug and gust maths are kernels too); the hook runs only when a handle is within reach.
 """
 
 from __future__ import annotations
@@ -15,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aerial_station.vehicle import VehicleParams, rotor_geometry
-from sim_backend.contact import SurfaceSet, box_normal_depth
+from sim_backend import vehicle_kernels as vk
+from sim_backend.contact import SurfaceSet
 from sim_backend.disturbance import Gusts, ManualPull
 from sim_backend.objects import Box, Cart, Plug
 from sim_backend.world_config import WorldConfig
@@ -61,18 +69,23 @@ class World:
         self.radii = np.array(radii)
         self._handle_bound = float(np.linalg.norm(self.r_body[0])) + 2.0 * config.hook.capture_radius + 0.05
         self._handle_bound2 = self._handle_bound**2
-        # per point (r_x, r_y, r_z, radius, reach): no surface farther than reach from the B1 origin can
+        # per point [r_x, r_y, r_z, radius, reach]: no surface farther than reach from the B1 origin can
         # touch the sphere (|r_i| + radius, plus a rounding margin)
-        self._pts = [(*r, rad, float(np.linalg.norm(r)) + rad + 1e-9)
-                     for r, rad in zip(self.r_body.tolist(), self.radii.tolist(), strict=True)]
-        self._reach_max = max(pt[4] for pt in self._pts)
-        self._planes = self.surfaces.planes
-        self._boxes = self.surfaces.boxes
-        self._n_planes = self.surfaces.n_planes
-        # latest per-surface and tool-tip contact forces, pull and gust forces (W), for state()
-        self._sf: dict[int, list[float]] = {}
-        self._tip: list[float] | None = None
-        self._pull_f: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        reach = np.linalg.norm(self.r_body, axis=1) + self.radii + 1e-9
+        self.point_array = np.ascontiguousarray(np.concatenate([self.r_body, self.radii[:, None], reach[:, None]],
+                                                               axis=1))
+        self.contact_constants = self.surfaces.constants.copy()
+        self.contact_constants[5] = float(reach.max())
+        self.plane_array, self.box_array = self.surfaces.plane_array, self.surfaces.box_array
+        n_pts, n_surf = len(self.radii), len(self.surfaces.names)
+        # kernel outputs of the latest update: per point [world force, acts, world velocity, computed]
+        # (velocities of the touching points only), per surface [world force, acts], and the tool tip's
+        # world [position, velocity]
+        self.point_state = np.zeros((n_pts, 8))
+        self.surface_state = np.zeros((n_surf, 4))
+        self.point_force, self.surface_force = self.point_state[:, :3], self.surface_state[:, :3]  # views
+        self.tip_state = np.zeros(6)
+        self._tip_contact = np.zeros(3)  # contact force at the tip (before the hook force is added to it)
         self._gust_f: np.ndarray | None = None
         self.wrench_nonzero = False  # the latest wrench_body is not all zeros
         self._bx = (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)))
@@ -80,14 +93,40 @@ class World:
         self.plug = Plug(config.plug, config.hook) if config.plug else None
         self.box = Box(config.box) if config.box else None
         self.pulls = [ManualPull(c) for c in config.pulls]
-        self.gusts = Gusts(config.gusts) if config.gusts else None
+        # external point forces of this step, rows [scale, direction (W), r (B1)] (force = scale direction,
+        # see vehicle_kernels.wrench_stage): a row per pull [magnitude, unit direction, point], then the
+        # gust [1, force, 0] (the gusts write its force in place)
+        n_pulls = len(self.pulls)
+        self.ext_forces = np.zeros((n_pulls + 1, 7))
+        for j, pull in enumerate(self.pulls):
+            self.ext_forces[j, 1:4], self.ext_forces[j, 4:] = pull.direction_list, pull.point_list
+        self.ext_forces[n_pulls, 0] = 1.0
+        self.gusts = Gusts(config.gusts, out=self.ext_forces[n_pulls, 1:4]) if config.gusts else None
+        self.n_ext = n_pulls + (self.gusts is not None)
+        self._has_ext = self.n_ext > 0
+        # only static surfaces: prepare() would do nothing and return 2 (the vehicle sim skips it)
+        self.passive = not self._has_ext and self.cart is None and self.plug is None and self.box is None
+        self._hook_now = False  # the hook acts in this step (something hooked or a handle within reach)
         self.hooked: Cart | Plug | Box | None = None
-        self._hook_possible = any(o is not None for o in (self.cart, self.plug, self.box))
+        self._objects = [o for o in (self.cart, self.plug, self.box) if o is not None]
+        self._hook_possible = bool(self._objects)
         self._rearmed = True
         self._hook_offset = np.zeros(3)  # tip - handle at capture: the hook spring's rest offset
         self.payload_version = 0
         self.wrench_body = np.zeros(6)
         self._state = WorldState(surface_forces={name: np.zeros(3) for name in self.surfaces.names})
+        # warm-up: compile or load the kernels now (on the real buffers; the outputs are rewritten by
+        # every update)
+        vk.world_contact(np.zeros(3), np.eye(3), np.zeros(3), True, np.zeros(3), *self.contact_args())
+        vk.wrench_stage(np.eye(3), self.point_array, self.point_state, self.ext_forces, 0, np.zeros(6), 3)
+        vk.add_body_wrench(np.eye(3), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(6))
+        for out in self.contact_args()[4:]:
+            out[:] = 0.0
+
+    def contact_args(self) -> tuple:
+        """The contact kernels' geometry and output arrays, in their argument order."""
+        return (self.point_array, self.plane_array, self.box_array, self.contact_constants, self.point_state,
+                self.surface_state, self.tip_state)
 
     # --- per step ---------------------------------------------------------------------------
     def update(self, t: float, dt: float, p: np.ndarray, R: np.ndarray, v: np.ndarray | None,
@@ -95,131 +134,74 @@ class World:
         """External body wrench [f; tau] (B1, about the origin) at time t for the true state.
 
         ``v`` is the world-frame velocity of the B1 origin; it may be None when ``v_body`` (= R^T v)
-        is given instead (it is then rotated only if a contact point needs it).
+        is given instead.
 
-        Python-float arithmetic throughout (a handful of points and surfaces); the narrow phase runs
-        only for the points a surface can reach (a point at r_i with sphere radius rad_i is at most
-        reach_i = |r_i| + rad_i from the B1 origin), the world-frame point velocities only for
-        touching points, and the report arrays of :meth:`state` are filled when it is called."""
+        The narrow phase runs only for the points a surface can reach (a point at r_i with sphere
+        radius rad_i is at most reach_i = |r_i| + rad_i from the B1 origin); the report arrays of
+        :meth:`state` are filled when it is called."""
+        p, R, omega = _vec3(p), _mat3(R), _vec3(omega)
+        self.prepare(t, *p.tolist())
+        vin, is_body = (_vec3(v), False) if v is not None else (_vec3(v_body), True)
+        hit = vk.world_contact(p, R, vin, is_body, omega, *self.contact_args())
+        return self.finish(t, dt, p, R, v, omega, v_body, bool(hit), 1, False)
+
+    def prepare(self, t: float, px: float, py: float, pz: float) -> int:
+        """Before the contact kernel: this step's pull magnitudes and gust force into ``ext_forces``, and
+        which stages the step needs. Returns 2 when the wrench kernel can finish the step (nothing hooked,
+        no handle within reach, no box carried), else 1 (:meth:`finish` runs the hook and the box)."""
+        if self._has_ext:
+            ext = self.ext_forces
+            for j, pull in enumerate(self.pulls):
+                ext[j, 0] = pull.magnitude(t)
+            if self.gusts is not None:
+                self._gust_f = self.gusts.force_world(t)  # ext's gust row, valid until the next update
+        self._hook_now = self._hook_possible and self._hook_near(px, py, pz)
+        return 1 if self._hook_now or (self.box is not None and self.box.attached) else 2
+
+    def finish_contact_only(self, t: float, dt: float, code: int) -> None:
+        """:meth:`finish` after a mode-2 step (the kernel finished the wrench; ``code`` = hit + 2 nonzero)."""
         st = self._state
         st.t = t
-        px, py, pz = np.asarray(p, float).tolist()
-        pts = self._pts
-        Rl = None  # R row-major as 9 floats, when first needed
-        pf: dict[int, list[float]] = {}  # world contact force per touching point
-        sf: dict[int, list[float]] = {}  # world contact force per surface
-        hit = False
-        vel: dict[int, tuple[float, float, float]] = {}  # world velocity per touching point
-        vw = None  # world velocity of the B1 origin, when first needed
-        point_force = self.surfaces.point_force
+        st.in_contact = (code & 1) == 1
+        if self.cart is not None:
+            self.cart.free_step(dt)
+        self._rearmed = True
+        self.wrench_nonzero = (code & 2) == 2
 
-        def touch(i: int, rx: float, ry: float, rz: float, depth: float, nx: float, ny: float, nz: float,
-                  surface: int) -> None:
-            """Contact force of point i (body offset r) at this depth along normal n: add it to the
-            point's and the surface's totals (point velocity computed once per step and point)."""
-            nonlocal vw
-            V = vel.get(i)
-            if V is None:
-                if vw is None:
-                    vw = _vworld(Rl, v, v_body)
-                V = vel[i] = _point_velocity(Rl, omega, rx, ry, rz, vw)
-            f = point_force(depth, nx, ny, nz, *V)
-            if f is not None:
-                _acc(pf, i, f)
-                _acc(sf, surface, f)
-        for s, (nx, ny, nz, off) in enumerate(self._planes):
-            d0 = nx * px + ny * py + nz * pz - off  # height of the B1 origin above the plane
-            if d0 >= self._reach_max:
-                continue
-            if Rl is None:
-                Rl = np.asarray(R, float).ravel().tolist()
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rl
-            # gap_i = n . (p + R r_i) - off - rad_i = d0 + (R^T n) . r_i - rad_i
-            mx, my, mz = r00 * nx + r10 * ny + r20 * nz, r01 * nx + r11 * ny + r21 * nz, r02 * nx + r12 * ny + r22 * nz
-            for i, (rx, ry, rz, rad, reach) in enumerate(pts):
-                if d0 >= reach:
-                    continue
-                gap = d0 + (mx * rx + my * ry + mz * rz) - rad
-                if gap < 0.0:
-                    hit = True
-                    touch(i, rx, ry, rz, -gap, nx, ny, nz, s)
-        for b, (cx, cy, cz, hx, hy, hz) in enumerate(self._boxes):
-            ex, ey, ez = abs(px - cx), abs(py - cy), abs(pz - cz)
-            for i, (rx, ry, rz, rad, reach) in enumerate(pts):
-                if ex >= hx + reach or ey >= hy + reach or ez >= hz + reach:
-                    continue
-                if Rl is None:
-                    Rl = np.asarray(R, float).ravel().tolist()
-                P = _point(Rl, rx, ry, rz, px, py, pz)
-                qx, qy, qz = P[0] - cx, P[1] - cy, P[2] - cz
-                if abs(qx) - hx - rad < 0.0 and abs(qy) - hy - rad < 0.0 and abs(qz) - hz - rad < 0.0:
-                    nx, ny, nz, depth = box_normal_depth(qx, qy, qz, hx, hy, hz, rad)
-                    if depth > 0.0:
-                        hit = True
-                        touch(i, rx, ry, rz, depth, nx, ny, nz, self._n_planes + b)
+    def finish(self, t: float, dt: float, p: np.ndarray, R: np.ndarray, v: np.ndarray | None,
+               omega: np.ndarray, v_body: np.ndarray | None, hit: bool, mode: int, nonzero: bool) -> np.ndarray:
+        """After the contact kernel (``mode`` as returned by :meth:`prepare`; with mode 2 the wrench
+        kernel has run too and ``nonzero`` is its result): the hook, the carried box and the wrench."""
+        st = self._state
+        st.t = t
         st.in_contact = hit
-        self._sf = sf
-        self._tip = pf.get(0)  # contact only (the hook force is added to pf[0] as a new list below)
+        w = self.wrench_body
+        if mode == 2:
+            self.finish_contact_only(t, dt, int(hit) + 2 * int(nonzero))
+            return w
+        ps = self.point_state
+        self._tip_contact[:] = ps[0, :3]
         # the hook: only when something is hooked or a handle is within reach of the tip
-        if self._hook_possible and self._hook_near(px, py, pz):
-            if Rl is None:
-                Rl = np.asarray(R, float).ravel().tolist()
-            rx, ry, rz = pts[0][:3]
-            V = vel.get(0)
-            if V is None:
-                if vw is None:
-                    vw = _vworld(Rl, v, v_body)
-                V = _point_velocity(Rl, omega, rx, ry, rz, vw)
-            tip = np.array(_point(Rl, rx, ry, rz, px, py, pz))
-            self._hook_step(tip, np.array(V), np.asarray(p, float), np.asarray(R, float), dt)
+        if self._hook_now:
+            tip = self.tip_state
+            self._hook_step(tip[:3].copy(), tip[3:].copy(), p, R, dt)
             if self.hooked is not None and self.hooked is not self.box:
-                hf = st.hook_force_world.tolist()
-                f = pf.get(0)
-                pf[0] = hf if f is None else [f[0] + hf[0], f[1] + hf[1], f[2] + hf[2]]
+                ps[0, :3] += st.hook_force_world
+                ps[0, 3] = 1.0
         else:  # nothing to hook within reach (so nothing hooked: the hook force is already zero)
             if self.cart is not None:
                 self.cart.free_step(dt)
             self._rearmed = True
-        # body wrench: sum_i [R^T f_i; r_i x R^T f_i] over the touching points (in index order)
-        fx = fy = fz = tx = ty = tz = 0.0
-        if pf:
-            for i in sorted(pf) if len(pf) > 1 else pf:
-                bx, by, bz, qx, qy, qz = _body_wrench(Rl, *pf[i], *pts[i][:3])
-                fx, fy, fz, tx, ty, tz = fx + bx, fy + by, fz + bz, tx + qx, ty + qy, tz + qz
-        w = self.wrench_body
+        # body wrench: sum_i [R^T f_i; r_i x R^T f_i] over the touching points (in index order), then
+        # the carried box's contact, then the pulls and the gust
         if self.box is not None and self.box.attached:
-            w[:] = (fx, fy, fz, tx, ty, tz)
-            vn = np.asarray(v, float) if v is not None else np.asarray(R, float) @ v_body
-            self._carry_box(np.asarray(p, float), np.asarray(R, float), vn, np.asarray(omega, float), w, dt)
-            fx, fy, fz, tx, ty, tz = w.tolist()
-        if self.pulls:
-            gx = gy = gz = 0.0
-            for pull in self.pulls:
-                m = pull.magnitude(t)
-                if m != 0.0:
-                    if Rl is None:
-                        Rl = np.asarray(R, float).ravel().tolist()
-                    dx, dy, dz = pull.direction_list
-                    ax, ay, az = m * dx, m * dy, m * dz
-                    gx, gy, gz = gx + ax, gy + ay, gz + az
-                    bx, by, bz, qx, qy, qz = _body_wrench(Rl, ax, ay, az, *pull.point_list)
-                    fx, fy, fz, tx, ty, tz = fx + bx, fy + by, fz + bz, tx + qx, ty + qy, tz + qz
-            self._pull_f = (gx, gy, gz)
-        if self.gusts is not None:
-            g = self.gusts.force_world(t)  # the gusts' buffer, valid until the next update
-            self._gust_f = g
-            ax, ay, az = g.tolist()
-            if ax != 0.0 or ay != 0.0 or az != 0.0:
-                if Rl is None:
-                    Rl = np.asarray(R, float).ravel().tolist()
-                r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rl
-                fx += r00 * ax + r10 * ay + r20 * az
-                fy += r01 * ax + r11 * ay + r21 * az
-                fz += r02 * ax + r12 * ay + r22 * az
-        nonzero = fx != 0.0 or fy != 0.0 or fz != 0.0 or tx != 0.0 or ty != 0.0 or tz != 0.0
-        if nonzero or self.wrench_nonzero:
-            w[:] = (fx, fy, fz, tx, ty, tz)
-            self.wrench_nonzero = nonzero
+            vk.wrench_stage(R, self.point_array, ps, self.ext_forces, self.n_ext, w, 1)
+            vn = np.asarray(v, float) if v is not None else R @ np.asarray(v_body, float)
+            self._carry_box(p, R, vn, np.asarray(omega, float), w, dt)
+            nonzero = vk.wrench_stage(R, self.point_array, ps, self.ext_forces, self.n_ext, w, 2)
+        else:
+            nonzero = vk.wrench_stage(R, self.point_array, ps, self.ext_forces, self.n_ext, w, 3)
+        self.wrench_nonzero = bool(nonzero)
         return w
 
     def _hook_step(self, tip: np.ndarray, v_tip: np.ndarray, p: np.ndarray, R: np.ndarray,
@@ -260,17 +242,19 @@ class World:
         if self.hooked is not None:
             return True
         for obj in self._hookables():
-            hx, hy, hz = obj.handle_world().tolist()
+            hx, hy, hz = obj.handle_xyz()
             dx, dy, dz = hx - px, hy - py, hz - pz
             if dx * dx + dy * dy + dz * dz < self._handle_bound2:
                 return True
         return False
 
     def _hookables(self) -> list:
-        objs = [self.cart, self.plug]
-        if self.box is not None and not self.box.attached:
-            objs.append(self.box)
-        return [o for o in objs if o is not None and not (o is self.plug and o.detached)]
+        """The objects the hook can capture now (a detached plug and a carried box cannot be)."""
+        objs = self._objects
+        plug, box = self.plug, self.box
+        if (plug is None or not plug.detached) and (box is None or not box.attached):
+            return objs
+        return [o for o in objs if not (o is plug and o.detached) and not (o is box and o.attached)]
 
     def _carry_box(self, p, R, v, omega, w: np.ndarray, dt: float) -> None:
         box = self.box
@@ -282,10 +266,9 @@ class World:
         if touching:
             for s, f in enumerate(surfaces.surface_force.tolist()):
                 if f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0:
-                    _acc(self._sf, s, f)
-            fb = R.T @ F[0]
-            w[:3] += fb
-            w[3:] += _cross(box.bottom_body, fb)
+                    self.surface_state[s, :3] += f
+                    self.surface_state[s, 3] = 1.0
+            vk.add_body_wrench(R, *F[0].tolist(), *box.bottom_body.tolist(), w)
             self._state.in_contact = True
         gap = float(np.min(P[0] @ surfaces.n.T - surfaces.offset)) if surfaces.n_planes else float("inf")
         supported = touching and F[0, 2] > 0.5 * box.c.mass * 9.81
@@ -319,14 +302,18 @@ class World:
         """A copy of the world snapshot of the latest update (metrics only)."""
         st = self._state
         sfa = self.surfaces.surface_force
-        sfa[:] = 0.0
-        for s, f in self._sf.items():
-            sfa[s] = f
+        sfa[:] = self.surface_force
         for name, f in zip(self.surfaces.names, sfa, strict=True):
             st.surface_forces[name][:] = f
         st.contact_force_world[:] = sfa.sum(axis=0)
-        st.tool_contact_force_world[:] = self._tip if self._tip is not None else _ZERO3
-        st.pull_force_world[:] = self._pull_f
+        st.tool_contact_force_world[:] = self._tip_contact if self._hook_now else self.point_force[0]
+        gx = gy = gz = 0.0  # the sum of this step's pull forces
+        for j, pull in enumerate(self.pulls):
+            m = float(self.ext_forces[j, 0])
+            if m != 0.0:
+                dx, dy, dz = pull.direction_list
+                gx, gy, gz = gx + m * dx, gy + m * dy, gz + m * dz
+        st.pull_force_world[:] = (gx, gy, gz)
         if self._gust_f is not None:
             st.gust_force_world[:] = self._gust_f
         st.hooked = {id(self.cart): "cart", id(self.plug): "plug", id(self.box): "box"}.get(
@@ -345,51 +332,20 @@ class World:
         return _copy_state(st)
 
 
-_ZERO3 = (0.0, 0.0, 0.0)
+def _vec3(x) -> np.ndarray:
+    """x as a C-contiguous, writeable float64 (3,) array (the kernels' argument type)."""
+    a = np.ascontiguousarray(x, dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f"expected a 3-vector, got shape {a.shape}")
+    return a if a.flags.writeable else a.copy()
 
 
-def _point(Rl: list[float], rx: float, ry: float, rz: float, px: float, py: float,
-           pz: float) -> tuple[float, float, float]:
-    """p + R r (R row-major as 9 floats)."""
-    return (Rl[0] * rx + Rl[1] * ry + Rl[2] * rz + px, Rl[3] * rx + Rl[4] * ry + Rl[5] * rz + py,
-            Rl[6] * rx + Rl[7] * ry + Rl[8] * rz + pz)
-
-
-def _vworld(Rl: list[float], v: np.ndarray | None, v_body: np.ndarray | None) -> tuple[float, float, float]:
-    """World velocity of the B1 origin: v, or R v_body."""
-    if v is not None:
-        return tuple(np.asarray(v, float).tolist())
-    bx, by, bz = np.asarray(v_body, float).tolist()
-    return (Rl[0] * bx + Rl[1] * by + Rl[2] * bz, Rl[3] * bx + Rl[4] * by + Rl[5] * bz,
-            Rl[6] * bx + Rl[7] * by + Rl[8] * bz)
-
-
-def _point_velocity(Rl: list[float], omega: np.ndarray, rx: float, ry: float, rz: float,
-                    vw: tuple[float, float, float]) -> tuple[float, float, float]:
-    """v + R (omega x r) of a body point r."""
-    wx, wy, wz = np.asarray(omega, float).tolist()
-    cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
-    return (Rl[0] * cx + Rl[1] * cy + Rl[2] * cz + vw[0], Rl[3] * cx + Rl[4] * cy + Rl[5] * cz + vw[1],
-            Rl[6] * cx + Rl[7] * cy + Rl[8] * cz + vw[2])
-
-
-def _body_wrench(Rl: list[float], wx: float, wy: float, wz: float, rx: float, ry: float,
-                 rz: float) -> tuple[float, float, float, float, float, float]:
-    """World force (wx, wy, wz) at body point r -> (f, r x f) in B1: f = R^T w."""
-    bx = Rl[0] * wx + Rl[3] * wy + Rl[6] * wz
-    by = Rl[1] * wx + Rl[4] * wy + Rl[7] * wz
-    bz = Rl[2] * wx + Rl[5] * wy + Rl[8] * wz
-    return bx, by, bz, ry * bz - rz * by, rz * bx - rx * bz, rx * by - ry * bx
-
-
-def _acc(d: dict[int, list[float]], key: int, f: tuple[float, float, float]) -> None:
-    a = d.get(key)
-    if a is None:
-        d[key] = list(f)
-    else:
-        a[0] += f[0]
-        a[1] += f[1]
-        a[2] += f[2]
+def _mat3(x) -> np.ndarray:
+    """x as a C-contiguous, writeable float64 (3, 3) array."""
+    a = np.ascontiguousarray(x, dtype=float)
+    if a.shape != (3, 3):
+        raise ValueError(f"expected a 3x3 matrix, got shape {a.shape}")
+    return a if a.flags.writeable else a.copy()
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
