@@ -104,3 +104,14 @@ def test_cli_and_realtime_per_unit():
     assert router["ExecStart"][0].split()[1:3] == ["router", "--config"]
     assert aerial["LimitRTPRIO"] == master["LimitRTPRIO"] == ["50"]
     assert "RestrictRealtime" not in aerial and router["RestrictRealtime"] == ["yes"]
+
+
+@pytest.mark.parametrize("unit", ["teleop-aerial.service", "teleop-master.service"])
+def test_station_kernel_cache_is_writable_and_jit_allowed(unit):
+    """ProtectSystem=strict makes the package read-only: numba's cache must point into the unit's own
+    CacheDirectory, and MemoryDenyWriteExecute (which forbids any JIT) must stay off."""
+    k = keys(unit)
+    env = dict(e.split("=", 1) for e in k.get("Environment", []))
+    assert k["CacheDirectory"] == ["omniteleop"]
+    assert env["NUMBA_CACHE_DIR"].startswith("/var/cache/omniteleop/")
+    assert k.get("MemoryDenyWriteExecute", ["no"]) == ["no"]
