@@ -1,8 +1,8 @@
 """``teleop precompile``: compile (or load) every numerical kernel once, into numba's on-disk cache.
 
-The kernels (``teleop.jit.kernel``) compile on first use and are cached next to their sources, or under
-``NUMBA_CACHE_DIR``. A fresh install would otherwise compile inside whichever station starts first,
-and two stations started together would both compile. Building the in-process lockstep runs every
+The kernels (``teleop.jit.kernel``) compile on first use and are cached on disk (``teleop.jit.CACHE_DIR``).
+A fresh install would otherwise compile inside whichever station starts first, and two stations started
+together would both compile. Building the in-process lockstep runs every
 class's constructor (each calls its kernels once) and a few ticks of the closed loop, so afterwards a
 station only loads cached machine code. ``teleop demo`` and the test suite call :func:`precompile`
 first; deploy/README.md tells operators to run ``teleop precompile`` once after installing.
@@ -11,6 +11,8 @@ first; deploy/README.md tells operators to run ``teleop precompile`` once after 
 from __future__ import annotations
 
 import argparse
+import re
+import shutil
 import time
 
 
@@ -27,8 +29,19 @@ def precompile(ticks: int = 20) -> float:
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    from teleop.jit import CACHE_DIR
+
+    if not any(CACHE_DIR.rglob("*.nbi")):
+        print(f"teleop precompile: compiling the numerical kernels into {CACHE_DIR} "
+              "(once after an install or a change of a kernel module; ~30 s)", flush=True)
     dt = precompile()
     print(f"teleop precompile: kernels compiled or loaded from the cache in {dt:.2f} s")
+    stale = [d for d in CACHE_DIR.parent.iterdir()
+             if d != CACHE_DIR and d.is_dir() and re.fullmatch(r"[0-9a-f]{16}", d.name)]
+    for d in stale:  # caches of earlier kernel sources (teleop.jit.kernel_fingerprint): never used again
+        shutil.rmtree(d, ignore_errors=True)
+    if stale:
+        print(f"teleop precompile: removed {len(stale)} cache(s) of earlier kernel sources")
     return 0
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numba
@@ -35,16 +36,17 @@ import numba.core.config
 
 _ROOT = Path(__file__).resolve().parents[1]  # the folder holding the project's packages
 _PACKAGES = ("teleop", "schemas", "aerial_station", "master_station", "sim_backend")
-_MARK = b"teleop.jit"  # a module that imports this one defines kernels
+# a kernel module imports the decorator by name (the fingerprint finds kernel modules by this line)
+_MARK = re.compile(rb"^from teleop\.jit import (.*, )?kernel\b", re.M)
 
 
 def kernel_fingerprint(root: Path = _ROOT) -> str:
     """SHA-256 (16 hex digits) over the path and source of ``teleop/jit.py`` and of every module of the
-    project's packages under ``root`` that imports it."""
+    project's packages under ``root`` that imports ``kernel`` from it (``from teleop.jit import kernel``)."""
     h = hashlib.sha256()
     files = [root / "teleop" / "jit.py"]
     for pkg in _PACKAGES:
-        files += sorted(p for p in (root / pkg).rglob("*.py") if _MARK in p.read_bytes() and p not in files)
+        files += sorted(p for p in (root / pkg).rglob("*.py") if _MARK.search(p.read_bytes()) and p not in files)
     for p in files:
         h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()[:16]

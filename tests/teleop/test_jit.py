@@ -31,8 +31,13 @@ def test_fingerprint_changes_with_any_kernel_module_and_only_with_those(tmp_path
     assert jit.kernel_fingerprint(root) == base
 
     plain = root / "teleop" / "inbox.py"  # no kernels: editing it must not throw the cache away
-    assert jit._MARK not in plain.read_bytes()
+    assert not jit._MARK.search(plain.read_bytes())
     plain.write_text(plain.read_text() + "\n# edited\n")
+    assert jit.kernel_fingerprint(root) == base
+
+    user = root / "sim_backend" / "precompile.py"  # uses teleop.jit, defines no kernels
+    assert b"teleop.jit" in user.read_bytes() and not jit._MARK.search(user.read_bytes())
+    user.write_text(user.read_text() + "\n# edited\n")
     assert jit.kernel_fingerprint(root) == base
 
     (root / "teleop" / "jit.py").write_text((root / "teleop" / "jit.py").read_text() + "\n# edited\n")
@@ -48,3 +53,21 @@ def test_project_kernels_cache_under_the_fingerprinted_directory():
         assert Path(k._cache.cache_path).is_relative_to(jit.CACHE_DIR)
     assert jit.CACHE_DIR.name == jit.kernel_fingerprint()
 
+
+
+def test_precompile_fills_the_current_cache_and_removes_only_earlier_fingerprints(capsys):
+    import argparse
+
+    from sim_backend import precompile
+
+    old = jit.CACHE_DIR.parent / "0123456789abcdef"  # a cache of other kernel sources
+    keep = jit.CACHE_DIR.parent / "not-a-fingerprint"
+    for d in (old, keep):
+        (d / "sub").mkdir(parents=True, exist_ok=True)
+    try:
+        assert precompile._cmd(argparse.Namespace()) == 0
+        assert not old.exists() and keep.exists() and jit.CACHE_DIR.is_dir()
+        assert any(jit.CACHE_DIR.rglob("*.nbi"))  # the kernels' index files are in the current cache
+        assert "removed 1 cache" in capsys.readouterr().out
+    finally:
+        shutil.rmtree(keep, ignore_errors=True)
