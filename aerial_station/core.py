@@ -227,9 +227,12 @@ class AerialCore:
         except TypeError:
             R, jerk_2 = _as_float_arrays(R, jerk_2)
             margin = ck.post_step(R, jerk_2, st1, sel, ws)
-        ds.count_step()
-        if margin != margin:  # NaN: overflow / NaN reaching the allocation
+        if margin != margin:  # NaN: overflow / NaN reaching the allocation (eq. 3). The kernel has advanced
+            # the desired state and the integrals with it: restart them at the measured pose, as at the first
+            # period, so that one bad period cannot poison the next ones
+            self.reset(p, R)
             return self._reject()
+        ds.count_step()
         d.thrust_margin = margin
         if sel == ck.FB_KEEP:
             o.feedback_body[:] = self.dob.feedback_body

@@ -80,6 +80,8 @@ class SaturationFilterParams:
             raise ValueError("h_floor, T_c1, T_c2 and W_s must be positive")
         if self.alpha_T < 0 or self.gamma_T < 0 or not (math.isfinite(self.T_margin) and self.T_margin >= 0):
             raise ValueError("alpha_T, gamma_T and T_margin must be >= 0")
+        if isinstance(self.guard_cuts, bool) or not isinstance(self.guard_cuts, int) or self.guard_cuts < 0:
+            raise ValueError("guard_cuts must be an integer >= 0 (0: the paper's filter without the guard)")
 
 
 @dataclass
@@ -346,6 +348,11 @@ def _py(fn):
     return getattr(fn, "py_func", fn)
 
 
+def _writable_f64(x) -> np.ndarray:
+    """A C-contiguous, writable float64 copy (read-only arrays have a type of their own in numba)."""
+    return np.array(x, dtype=np.float64, order="C")
+
+
 class SaturationFilter:
     def __init__(self, params: SaturationFilterParams | None = None, n_rotors: int = 6):
         self.params = p = params or SaturationFilterParams()
@@ -571,9 +578,8 @@ class SaturationFilter:
             code, m, gv, active = self._kernel(jerk_nom, A, T, tm, vec, F, I)
         except (TypeError, ValueError):  # not float64 arrays of the frozen signature's types: convert
             try:
-                code, m, gv, active = self._kernel(np.ascontiguousarray(jerk_nom, dtype=float),
-                                                   np.ascontiguousarray(A, dtype=float),
-                                                   np.ascontiguousarray(T, dtype=float), tm, vec, F, I)
+                code, m, gv, active = self._kernel(_writable_f64(jerk_nom), _writable_f64(A), _writable_f64(T),
+                                                   tm, vec, F, I)
             except (TypeError, ValueError):
                 code, m, gv, active = _BAD_INPUT, self.n, 0.0, True
         r = self.result

@@ -102,7 +102,7 @@ class MasterCore:
         model = load_pin_model(pr.arm)
         self.dyn = ArmModel(pr.arm, model)  # at the measured state
         self.kin = ArmModel(pr.arm, model)  # for the IK (own pinocchio data)
-        self.dt = pr.dt
+        self.dt = float(pr.dt)
         p0, R0 = self.kin.fk(self.kin.q_neutral)
         self.R_WO = rotation_from_rpy_deg(pr.operator_to_world_rpy_deg)
         self.observer = MomentumObserver(self.dyn, pr.observer, pr.dt)
@@ -140,8 +140,8 @@ class MasterCore:
         d, k, o, f, a, ik, j, c = self.dyn, self.kin, self.observer, self.feedback, self.admittance, self.ik, \
             self.joint, self.command
         e = self.params.engage
-        self._front_args = (d.M, d.C, d.g, o._par, o._st, o._wk, f._par, f._st, self.dt, e.homing_speed,
-                            e.homing_rate, a._par, a._st, a._wk)
+        self._front_args = (d.M, d.C, d.g, o._par, o._st, o._wk, f._par, f._st, self.dt, float(e.homing_speed),
+                            float(e.homing_rate), a._par, a._st, a._wk)  # floats: an int would compile anew
         self._back_args = (k.p_ee, k.R_ee, ik._par, ik._st, ik._wk, self._st, d.g, o.r, self._ext_comp, j._par, j.tau,
                            j.saturated, a._par, a._st, c._par, c._st, self.dt)
         z = np.zeros(d.nv)
@@ -166,7 +166,7 @@ class MasterCore:
     def near_neutral(self) -> bool:
         """Measured handle within the engage tolerances of the neutral pose (p_0, R_0)."""
         a, e = self.admittance, self.params.engage
-        return near_neutral(self.dyn.p_ee, self.dyn.R_ee, a._par, a._wk, e.pos_tol, e.angle_tol)
+        return near_neutral(self.dyn.p_ee, self.dyn.R_ee, a._par, a._wk, float(e.pos_tol), float(e.angle_tol))
 
     def _request(self, engage: bool | None) -> None:
         out = self.out
@@ -204,12 +204,13 @@ class MasterCore:
         if not js.healthy or q.shape != n or dq.shape != n or tau.shape != n:
             return self._fault()
         # the kernels take native float64 contiguous arrays (anything else: a converted copy)
-        if type(q) is not _ND or q.dtype is not _F64 or q.strides != _S8:
-            q = np.ascontiguousarray(q, dtype=float)
-        if type(dq) is not _ND or dq.dtype is not _F64 or dq.strides != _S8:
-            dq = np.ascontiguousarray(dq, dtype=float)
-        if type(tau) is not _ND or tau.dtype is not _F64 or tau.strides != _S8:
-            tau = np.ascontiguousarray(tau, dtype=float)
+        # (read-only arrays, e.g. np.frombuffer in a driver, are another numba type: copied, never compiled for)
+        if type(q) is not _ND or q.dtype is not _F64 or q.strides != _S8 or not q.flags.writeable:
+            q = np.array(q, dtype=float)
+        if type(dq) is not _ND or dq.dtype is not _F64 or dq.strides != _S8 or not dq.flags.writeable:
+            dq = np.array(dq, dtype=float)
+        if type(tau) is not _ND or tau.dtype is not _F64 or tau.strides != _S8 or not tau.flags.writeable:
+            tau = np.array(tau, dtype=float)
         if not sum_is_finite(q, dq, tau):  # finite iff every element is
             return self._fault()
         if out.state == FAULT or not self._started:

@@ -70,7 +70,8 @@ class FeedbackIntake:
             if not (math.isfinite(age) and age >= 0.0):
                 pass  # no valid stamp (e.g. inf = never received): missing, not malformed
             # stored iff its sum is finite (iff every element is; huge finite values overflowing are rejected too)
-            elif w.shape == (6,) and feedback_accept(w if w.flags.c_contiguous else np.ascontiguousarray(w), self._st):
+            elif w.shape == (6,) and feedback_accept(w if w.flags.c_contiguous and w.flags.writeable
+                                                     else np.array(w, dtype=float), self._st):
                 self.age = float(age)
                 accepted = True
             else:

@@ -99,7 +99,10 @@ class DlsIK:
         return self.q
 
     def step_at_kinematics(self, p_des: np.ndarray, R_des: np.ndarray) -> None:
-        """The iteration with the model's kinematics already at self.q (p_des (3,), R_des (3, 3) float arrays)."""
+        """The iteration with the model's kinematics already at self.q (p_des (3,), R_des (3, 3) float arrays;
+        checked: the kernel does not bounds-check)."""
+        if p_des.shape != (3,) or R_des.shape != (3, 3):
+            raise ValueError("DlsIK.step_at_kinematics: p_des (3,) and R_des (3, 3) expected")
         m = self.model
         ik_iterate(m.J, m.p_ee, m.R_ee, p_des, R_des, self._band_ok, self._par, self._st, self._wk)
 

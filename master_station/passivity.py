@@ -93,7 +93,10 @@ class PassivityController:
                      rotate: bool, v_ports: np.ndarray, gain: float) -> np.ndarray:
         """``damp`` with the port twist computed first (one kernel call): v = [dp_d; R_d Om_d] in O into
         v_ports[:6], R_WO v (W; v itself when not ``rotate``) into v_ports[6:], and w (in W) damped with the
-        W twist. All arguments float64 C arrays of the right shapes (the station's own buffers)."""
+        W twist. All arguments float64 C arrays of the right shapes (the station's own buffers; checked, as the
+        kernel does not bounds-check)."""
+        if (w.shape, v_d.shape, R_d.shape, om_d.shape, R_WO.shape, v_ports.shape) != _PORT_SHAPES:
+            raise ValueError(f"damp_at_port: expected shapes {_PORT_SHAPES} for w, v_d, R_d, om_d, R_WO, v_ports")
         self._alpha_zero = not port_damp(v_d, R_d, om_d, R_WO, rotate, v_ports, w, gain, self._par, self._st,
                                          self._out)
         return self._out
@@ -105,6 +108,9 @@ class PassivityController:
                 self.reset()
             return
         passivity_observe(_vec6(w_applied), _vec6(v), not self._alpha_zero, self._par, self._st)
+
+
+_PORT_SHAPES = ((6,), (3,), (3, 3), (3,), (3, 3), (12,))
 
 
 def _vec6(x) -> np.ndarray:

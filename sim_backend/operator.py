@@ -192,6 +192,8 @@ class OperatorHand:
             return HAND_CONSTANT
         if self._p_anchor is None:  # grasp: anchor where the handle is
             self._p_anchor, self._R_anchor = np.array(p, dtype=float, order="C"), np.array(R, dtype=float, order="C")
+            if self._p_anchor.shape != (3,) or self._R_anchor.shape != (3, 3):  # the kernels do not bounds-check
+                raise ValueError("OperatorHand.prepare: p (3,) and R (3, 3) expected")
             self._Rt_key = None
         s = 0.0 if kind == "hold" else 1.0
         if kind == "move":

@@ -29,7 +29,7 @@ def precompile(ticks: int = 20) -> float:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from teleop.jit import CACHE_DIR
+    from teleop.jit import CACHE_DIR, CACHE_PREFIX
 
     if not any(CACHE_DIR.rglob("*.nbi")):
         print(f"teleop precompile: compiling the numerical kernels into {CACHE_DIR} "
@@ -37,7 +37,7 @@ def _cmd(args: argparse.Namespace) -> int:
     dt = precompile()
     print(f"teleop precompile: kernels compiled or loaded from the cache in {dt:.2f} s")
     stale = [d for d in CACHE_DIR.parent.iterdir()
-             if d != CACHE_DIR and d.is_dir() and re.fullmatch(r"[0-9a-f]{16}", d.name)]
+             if d != CACHE_DIR and d.is_dir() and re.fullmatch(re.escape(CACHE_PREFIX) + "[0-9a-f]{16}", d.name)]
     for d in stale:  # caches of earlier kernel sources (teleop.jit.kernel_fingerprint): never used again
         shutil.rmtree(d, ignore_errors=True)
     if stale:

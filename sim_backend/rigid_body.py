@@ -123,7 +123,10 @@ class RigidBody:
 
     def advance(self, dt: float, wrench_body: np.ndarray, ring: np.ndarray, slot: int, t_ring: float) -> None:
         """:meth:`step` for checked arguments: wrench_body a float64 (6,) array, ring a C-contiguous float64
-        (n, >= 15) array and slot < n (slot < 0: nothing written)."""
+        (n, >= 15) array and slot < n (slot < 0: nothing written). The shapes are checked here: the commit
+        kernel does not bounds-check."""
+        if wrench_body.shape != (6,) or (slot >= 0 and (ring.ndim != 2 or ring.shape[1] < 15 or slot >= ring.shape[0])):
+            raise ValueError("RigidBody.advance: wrench_body (6,), ring (n, >= 15) and slot < n expected")
         a = pin.aba(self.model, self.data, self.q, self.v, wrench_body)  # a fresh array
         self.a = a
         vdt = self._vdt

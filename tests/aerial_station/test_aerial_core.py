@@ -123,6 +123,28 @@ def test_non_finite_input_is_flagged_and_repeats_last_command():
     assert core.step(Z3, Z3, np.eye(3), Z3, np.zeros(6)).diag.input_ok
 
 
+@pytest.mark.parametrize("saturation_filter_enabled", [False, True])
+def test_an_overflowing_finite_command_cannot_poison_later_periods(saturation_filter_enabled):
+    """xi_c = 1e300 is finite (it passes the input check and the wire schema). With the saturation filter the
+    jerk stays bounded; without it the desired state overflows and those periods are rejected. Either way
+    the commanded thrust stays finite and within T_max, and the following periods fly normally again."""
+    prm = dataclasses.replace(AerialCoreParams(), saturation_filter_enabled=saturation_filter_enabled)
+    core, rb = AerialCore(V, prm), RigidBody(V.mass, V.inertia, p=(0.0, 0.0, 1.0))
+    fly(core, rb, np.zeros(6), 0.5)
+    huge = np.full(6, 1e300)
+    rejected = 0
+    for _ in range(20):
+        out = core.step(rb.p, rb.v, rb.R, rb.Om, huge, True)
+        rejected += not out.diag.input_ok
+        assert np.all(np.isfinite(out.thrust)) and np.all(out.thrust <= V.T_max)
+    assert rejected > 0 or saturation_filter_enabled
+    out = fly(core, rb, np.zeros(6), 6.0)  # past the periodic re-orthonormalisation of R_d (1000 steps)
+    assert out.diag.input_ok
+    for x in (core.desired.p_d, core.desired.R_d, core.desired.xi_d, core.ctrl.nu, out.thrust, out.tilt):
+        assert np.all(np.isfinite(x))
+    assert np.linalg.norm(rb.p - core.desired.p_d) < 0.05 and np.linalg.norm(rb.v) < 0.05
+
+
 def test_first_step_non_finite_gives_hover_command():
     core = AerialCore(V)
     out = core.step(np.full(3, np.nan), Z3, np.eye(3), Z3, np.zeros(6))

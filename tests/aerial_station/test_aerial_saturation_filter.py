@@ -297,8 +297,8 @@ def test_fast_kernel_status_codes_and_fallback():
 
 
 def test_fast_kernel_input_layouts_types_and_array_T_max():
-    """Strided views (AerialCore), C-contiguous arrays, float32 inputs and a per-rotor T_max array all give the
-    same result (the kernel is compiled once, for the strided layout)."""
+    """Strided views (AerialCore), C-contiguous and read-only arrays, float32 inputs and a per-rotor T_max array
+    all give the same result (the kernel is compiled once, for the strided layout)."""
     rng = np.random.default_rng(21)
     f = SaturationFilter()
     n_active = 0
@@ -309,7 +309,10 @@ def test_fast_kernel_input_layouts_types_and_array_T_max():
         ref = (ref.jerk.copy(), ref.active, ref.feasible, ref.n_constraints, ref.guard_violation)
         n_active += ref[1]
         Av, Tv = core_views(A, T)
-        for args in ((jerk_nom, Av, Tv, Tm), (np.repeat(jerk_nom, 2)[::2], A, T, list(Tm))):
+        ro = [x.copy() for x in (jerk_nom, A, T)]
+        for x in ro:
+            x.flags.writeable = False  # e.g. np.frombuffer of a received message
+        for args in ((jerk_nom, Av, Tv, Tm), (np.repeat(jerk_nom, 2)[::2], A, T, list(Tm)), (*ro, Tm)):
             r = f.solve(*args)
             assert (r.jerk.tolist(), r.active, r.feasible, r.n_constraints, r.guard_violation) == \
                 (ref[0].tolist(), *ref[1:])
@@ -375,3 +378,10 @@ def test_fast_kernel_other_sizes_equal_qpsolvers(n_rotors, guard_cuts):
         assert np.allclose(a.jerk, b.jerk, atol=1e-6 * (1 + np.abs(jerk_nom).max()))
         n_active += a.active
     assert n_active > 50
+
+
+@pytest.mark.parametrize("bad", [-1, -3, 1.5, True, None])
+def test_guard_cuts_must_be_a_non_negative_integer(bad):
+    """-1 would leave zero cutting-plane rounds, i.e. no QP at all: the filter would pass jerk_nom unfiltered."""
+    with pytest.raises(ValueError, match="guard_cuts"):
+        SaturationFilterParams(guard_cuts=bad)

@@ -83,12 +83,19 @@ def test_barrier_fast_path_equals_the_two_sided_formula():
     ref._band_ok = False  # the original two-sided expression
     rng = np.random.default_rng(5)
     p0, R0 = model.fk(model.q_neutral)
+    m = pr.limit_margin
+    in_band = 0
     for _ in range(30):
         q = rng.uniform(model.q_lower, model.q_upper)
+        near = rng.random(model.nv) < 0.5  # about half the joints inside a band, so the barrier acts
+        lo_side = rng.random(model.nv) < 0.5
+        q = np.where(near & lo_side, model.q_lower + rng.uniform(0, m, model.nv), q)
+        q = np.where(near & ~lo_side, model.q_upper - rng.uniform(0, m, model.nv), q)
+        in_band += bool(np.any((q < fast.lo_band) | (q > fast.hi_band)))
         fast.reset(q)
         ref.reset(q)
-        ref._lo_band = [np.inf] * model.nv  # force the array branch whatever q is
         np.testing.assert_array_equal(fast.iterate(p0, R0), ref.iterate(p0, R0))
+    assert in_band >= 25
 
 
 def test_one_iteration_is_the_textbook_dls_step_with_null_space_projection():

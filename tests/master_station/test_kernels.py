@@ -59,3 +59,41 @@ def test_degenerate_systems_get_the_min_norm_solution_and_never_raise():
     assert np.all(np.isnan(x))
     aug = np.zeros((13, 7))  # zero columns: QR reports failure instead of dividing by zero
     assert not lstsq_qr(aug, np.ones(13), np.zeros(7), np.zeros(7))
+
+
+def test_read_only_arrays_and_integer_parameters_compile_nothing_in_the_loop():
+    """A driver may hand over read-only arrays (np.frombuffer) and a user may write integer parameters: both
+    are other numba types, and compiling for them inside the 1 kHz loop would stall it for seconds."""
+    import dataclasses
+
+    from numba.core.registry import CPUDispatcher
+
+    from master_station import core_kernels, so3_kernels
+    from master_station.core import ENGAGED, EngageParams, MasterCore, MasterCoreParams
+    from sim_backend.master_arm_sim import MasterArmSim
+    from teleop.protocols import JointState
+
+    def signatures():
+        return {f"{m.__name__}.{k}": len(f.signatures) for m in (core_kernels, so3_kernels)
+                for k, f in vars(m).items() if isinstance(f, CPUDispatcher)}
+
+    params = dataclasses.replace(MasterCoreParams(), engage=EngageParams(pos_tol=1, angle_tol=1, homing_speed=1,
+                                                                         homing_rate=1))
+    core, sim = MasterCore(params), MasterArmSim()
+    before = signatures()
+
+    def read_only(x):
+        y = np.array(x, dtype=float)
+        y.flags.writeable = False
+        return y
+
+    w = read_only([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    out = None
+    for k in range(600):
+        js = sim.read_state()
+        js = JointState(t=js.t, q=read_only(js.q), dq=read_only(js.dq), tau=read_only(js.tau))
+        out = core.step(js, w, 0.0, engage=k > 100)
+        sim.write_torque(out.tau)
+        sim.step()
+    assert out.state == ENGAGED and np.all(np.isfinite(out.tau))
+    assert signatures() == before

@@ -44,6 +44,12 @@ def test_fingerprint_changes_with_any_kernel_module_and_only_with_those(tmp_path
     assert jit.kernel_fingerprint(root) != base  # the compile options are part of the key
 
 
+def test_fingerprint_changes_with_numba_code_generation_settings(monkeypatch):
+    base = jit.kernel_fingerprint()
+    monkeypatch.setattr(jit.numba.core.config, "BOUNDSCHECK", 1)  # NUMBA_BOUNDSCHECK=1 while debugging
+    assert jit.kernel_fingerprint() != base
+
+
 def test_project_kernels_cache_under_the_fingerprinted_directory():
     from aerial_station import qp_dense
 
@@ -51,7 +57,7 @@ def test_project_kernels_cache_under_the_fingerprinted_directory():
     assert kernels
     for k in kernels:
         assert Path(k._cache.cache_path).is_relative_to(jit.CACHE_DIR)
-    assert jit.CACHE_DIR.name == jit.kernel_fingerprint()
+    assert jit.CACHE_DIR.name == jit.CACHE_PREFIX + jit.kernel_fingerprint()
 
 
 
@@ -60,8 +66,8 @@ def test_precompile_fills_the_current_cache_and_removes_only_earlier_fingerprint
 
     from sim_backend import precompile
 
-    old = jit.CACHE_DIR.parent / "0123456789abcdef"  # a cache of other kernel sources
-    keep = jit.CACHE_DIR.parent / "not-a-fingerprint"
+    old = jit.CACHE_DIR.parent / (jit.CACHE_PREFIX + "0123456789abcdef")  # a cache of other kernel sources
+    keep = jit.CACHE_DIR.parent / "0123456789abcdef"  # not ours (a shared NUMBA_CACHE_DIR): left alone
     for d in (old, keep):
         (d / "sub").mkdir(parents=True, exist_ok=True)
     try:
