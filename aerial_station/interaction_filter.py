@@ -28,9 +28,11 @@ Vec6 = tuple[float, float, float, float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
 
 
-# tight tolerances so that the generic path agrees with the closed form to ~1e-8
+# tight tolerances so that the generic path agrees with the closed form and the fast path: at 1e-11 / 1e-9
+# Clarabel's residual error still tipped the discrete guard's cut decisions (2e-6 N over the benchmark
+# run); at 1e-12 / 1e-10 the whole step agrees to ~3e-7 (benchmarks/bench_aerial.py checks <= 1e-6)
 SOLVER_OPTIONS = {
-    "clarabel": {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "tol_ktratio": 1e-9},
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10, "max_iter": 400},
 }
 SPARSE_SOLVERS = {"clarabel", "osqp", "scs", "ecos", "highs", "piqp", "proxqp", "qpalm", "gurobi", "mosek"}
 

@@ -2,7 +2,7 @@
 
 All cores see the same closed-loop trajectory (an ideal rigid body flown by the fast core through a
 velocity-command profile with a sustained push, so both filters are exercised); their thrust, tilt and
-feedback outputs are compared on every step (fast vs qpsolvers+daqp must agree within 1e-6). Prints a
+feedback outputs are compared on every step (fast vs qpsolvers+daqp and +clarabel must agree within 1e-6). Prints a
 table and writes JSON.
 
 ``--baseline REV`` also times the ``aerial_station`` package as committed at git revision REV (exported
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
     if res["max_abs_difference"] is not None:
         for name, diff in res["max_abs_difference"].items():
             good = diff <= 1e-6
-            ok = ok and (good or name != "daqp")  # clarabel (IPM accuracy), baseline: reported, not enforced
+            ok = ok and (good or name not in REFERENCES)  # a baseline (another algorithm): reported only
             print(f"max |fast - {name}| over thrust/tilt/feedback: {diff:.2e} ({'OK' if good else 'DIFF'} at 1e-6)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=2))
