@@ -54,8 +54,11 @@ def hovering(proc: Proc, seconds: float = 1.0):
 
 def test_engage_hover_disengage(emulator, tmp_path):
     emu, port = emulator()
+    # mode changes are confirmed by the 1 Hz HEARTBEAT, so OFFBOARD, arming and LOITER each take up to a second:
+    # the run lasts long enough for >= 2 heartbeats and many state lines after the disengage (at 12 s, one
+    # run on a loaded CI host confirmed LOITER 0.06 s before the end, after the last state line)
     run = Proc(["tests/px4/backend_runner.py", "--url", f"udpout:127.0.0.1:{port}", "--disengage-after", "7",
-                "--duration", "12"], tmp_path / "runner.log")
+                "--duration", "15"], tmp_path / "runner.log")
     try:
         assert wait_for(lambda: hovering(run, 1.0), 25, run), run.text()[-3000:]
         run.p.wait(30)
