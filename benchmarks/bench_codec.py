@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 import schemas
-from schemas import Event, FeedbackWrench, Stamp, Status, Telemetry, TwistCommand, decode, encode
+from schemas import Event, FeedbackWrench, Stamp, Status, Telemetry, TwistCommand, codec, decode, encode
 
 STAMP = Stamp(seq=123456, t_send_ns=987654321012, echo_seq=123455, echo_t_send_ns=55555555555,
               echo_t_recv_ns=987654000000, echo_hold_ns=321012)
@@ -64,9 +64,20 @@ def run(*, n: int) -> dict:
             "roundtrip_us_p50": float(np.median(rt)), "roundtrip_us_p99": float(np.percentile(rt, 99)),
         }
     twist = MESSAGES[0]
-    cold = cold_us(lambda: decode(encode(twist)), max(100, n // 100))
+    # the Python codec on the same messages, interleaved with the compiled path (same run, same load)
+    py = codec.encode_python, codec.decode_python
+    cold, cold_py = [], []
+    for _ in range(max(100, n // 100) // 20):
+        cold.extend(cold_us(lambda: decode(encode(twist)), 20))
+        cold_py.extend(cold_us(lambda: py[1](py[0](twist)), 20))
     rows["TwistCommand"]["roundtrip_cold_us_p50"] = float(np.median(cold))
-    return {"schema": f"{schemas.SCHEMA_MAJOR}.{schemas.SCHEMA_MINOR}", "calls": n, "types": rows,
+    python_rows = {}
+    for msg in MESSAGES[:2]:
+        rt_py = per_call_us(lambda m=msg: py[1](py[0](m)), n)
+        python_rows[msg.TYPE] = {"roundtrip_us_p50": float(np.median(rt_py))}
+    python_rows["TwistCommand"]["roundtrip_cold_us_p50"] = float(np.median(cold_py))
+    return {"schema": f"{schemas.SCHEMA_MAJOR}.{schemas.SCHEMA_MINOR}", "codec": codec.FAST_CODEC,
+            "calls": n, "types": rows, "python_codec": python_rows,
             "target_twist_roundtrip_us": 10.0,
             "twist_roundtrip_ok": rows["TwistCommand"]["roundtrip_us_p50"] <= 10.0}
 
@@ -83,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['roundtrip_us_p50']:10.2f} {r['roundtrip_us_p99']:10.2f}")
     print(f"TwistCommand round trip <= 10 us: {'OK' if res['twist_roundtrip_ok'] else 'MISSED'}; "
           f"one call every 2 ms (cold caches, like the 200 Hz loop): "
-          f"{res['types']['TwistCommand']['roundtrip_cold_us_p50']:.1f} us")
+          f"{res['types']['TwistCommand']['roundtrip_cold_us_p50']:.1f} us (codec: {res['codec']})")
+    for name, r in res["python_codec"].items():
+        print(f"  Python codec alone, {name}: round trip {r['roundtrip_us_p50']:.2f} us"
+              + (f", cold {r['roundtrip_cold_us_p50']:.1f} us" if "roundtrip_cold_us_p50" in r else "")
+              + f" ({r['roundtrip_us_p50'] / res['types'][name]['roundtrip_us_p50']:.1f}x the codec in use)")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(res, fh, indent=2)

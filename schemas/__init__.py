@@ -4,7 +4,7 @@
 This package imports nothing from ``teleop`` (it sits at the bottom of the layering).
 """
 
-from schemas.codec import DEFAULT_MAX_BYTES, DecodeError, decode, encode
+from schemas.codec import DEFAULT_MAX_BYTES, FAST_CODEC, DecodeError, decode, decoder, encode
 from schemas.fields import FieldError
 from schemas.messages import (
     MESSAGE_TYPES,
@@ -23,6 +23,7 @@ from schemas.messages import (
 
 __all__ = [
     "DEFAULT_MAX_BYTES",
+    "FAST_CODEC",
     "MESSAGE_TYPES",
     "MODES",
     "SCHEMA_MAJOR",
@@ -38,5 +39,6 @@ __all__ = [
     "Telemetry",
     "TwistCommand",
     "decode",
+    "decoder",
     "encode",
 ]

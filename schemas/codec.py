@@ -16,12 +16,13 @@ fields, wrong types or lengths, and NaN/Inf.
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 from typing import Any, TypeVar
 
 import msgpack
 
-from schemas.fields import FAST_GLOBALS, I64_MAX, I64_MIN, FieldError
+from schemas.fields import FAST_GLOBALS, I64_MAX, I64_MIN, Bool, FieldError, Str, Vec
 from schemas.messages import MESSAGE_TYPES, SCHEMA_MAJOR, SCHEMA_MINOR, Stamp, Telemetry, _check_extra
 
 DEFAULT_MAX_BYTES = 16384  # no message type is anywhere near this; per-type limits are tighter
@@ -128,8 +129,64 @@ _ENCODERS: dict[type, Any] = {cls: _gen_encoder(cls) for cls in MESSAGE_TYPES.va
 _FAST: dict[str, tuple[type, Any]] = {name: (cls, _gen_fast_decoder(cls)) for name, cls in MESSAGE_TYPES.items()}
 
 
+# --- compiled fast path (schemas/_fastcodec.c) --------------------------------------------------------
+# In the receive callback the interpreter runs cold: measured in a loopback ping-pong here, one decode of
+# a TwistCommand costs ~25 us there against 3.6 us in a warm loop, and a plain msgpack.unpackb ~8 us.
+# The C module handles the message types whose fields are all fixed-shape (bools, fixed-length float
+# vectors, enum strings: TwistCommand, FeedbackWrench) from layouts built here from the same field kinds.
+# Its encoder writes the Python encoder's bytes exactly; its decoder accepts only our canonical shape and
+# returns None for anything else, which then takes the Python path (the reference, which names errors).
+def _c_layout(cls: type) -> tuple | None:
+    fields = []
+    for f in dataclasses.fields(cls):
+        kind = f.metadata.get("kind")
+        if kind is None:
+            continue
+        descr = cls.__dict__[f.name]
+        if isinstance(kind, Bool):
+            fields.append((f.name, 1, 0, (), descr))
+        elif isinstance(kind, Vec) and not kind.n_max and kind.n <= 15:
+            fields.append((f.name, 2, kind.n, (), descr))
+        elif isinstance(kind, Str) and kind.choices and len(kind.choices) <= 8:
+            fields.append((f.name, 3, len(kind.choices), tuple(kind.choices), descr))
+        else:
+            return None
+    return (cls, cls.TYPE, cls.MAX_BYTES, cls.__dict__["stamp"], tuple(fields))
+
+
+NO_C_CODEC_ENV = "OMNITELEOP_NO_C_CODEC"  # "1": run the Python codec only (diagnostics, tests)
+
+
+def _load_fast_codec() -> tuple[Any, Any, tuple[type, ...]]:
+    if os.environ.get(NO_C_CODEC_ENV, "") not in ("", "0"):
+        return None, None, ()
+    try:
+        from schemas import _fastcodec
+    except ImportError:  # not built (no C compiler at install time): the Python codec does everything
+        return None, None, ()
+    layouts = tuple(lay for cls in MESSAGE_TYPES.values() if (lay := _c_layout(cls)) is not None)
+    _fastcodec.configure(SCHEMA_MAJOR, SCHEMA_MINOR, Stamp,
+                         tuple(Stamp.__dict__[f.name] for f in dataclasses.fields(Stamp)), layouts)
+    # Stamp.trusted runs for every message sent; from Python its six slot calls cost ~3.5 us in a cold
+    # callback. The C function is the same constructor (a builtin: no binding, called as Stamp.trusted).
+    Stamp.trusted = _fastcodec.stamp
+    return _fastcodec.encode, _fastcodec.decode, tuple(lay[0] for lay in layouts)
+
+
+trusted_stamp_python = Stamp.trusted  # the Python constructor (reference for tests)
+_c_encode, _c_decode, FAST_TYPES = _load_fast_codec()
+FAST_CODEC = "c" if _c_decode is not None else "python"  # which codec runs the control messages
+
+
 def encode(message: Any, stamp: Stamp | None = None) -> bytes:
     """Message -> bytes. ``stamp`` (if given) replaces the message's own stamp on the wire."""
+    if _c_encode is not None and (out := _c_encode(message, stamp)) is not None:
+        return out
+    return encode_python(message, stamp)
+
+
+def encode_python(message: Any, stamp: Stamp | None = None) -> bytes:
+    """:func:`encode` without the compiled fast path (the reference; same bytes)."""
     enc = _ENCODERS.get(type(message))
     if enc is None:
         raise TypeError(f"not a wire message: {type(message).__name__}")
@@ -192,6 +249,39 @@ def _stamp_fields(values: list[Any]) -> list[Any]:
 
 def decode(data: bytes, *, max_bytes: int | None = None, expect: type[T] | None = None) -> T | Any:
     """Bytes -> message, or :class:`DecodeError`. ``expect``: the only acceptable message class."""
+    if _c_decode is not None:
+        try:
+            msg = _c_decode(data, max_bytes or 0)
+        except Exception as exc:  # noqa: BLE001 - MemoryError; nothing but DecodeError may escape
+            raise DecodeError(f"invalid message ({type(exc).__name__}: {exc})") from None
+        if msg is not None and (expect is None or type(msg) is expect):
+            return msg
+    return decode_python(data, max_bytes=max_bytes, expect=expect)
+
+
+def decoder(expect: type[T] | None = None, *, max_bytes: int | None = None) -> Any:
+    """``decode`` with ``expect`` and ``max_bytes`` bound: ``decoder(X)(data)`` is ``decode(data, expect=X)``.
+
+    For receive callbacks: the compiled path runs without the keyword handling of :func:`decode`.
+    """
+    if _c_decode is None or expect not in FAST_TYPES:
+        return lambda data: decode(data, max_bytes=max_bytes, expect=expect)
+    c_decode, limit = _c_decode, max_bytes or 0
+
+    def decode_expected(data: bytes) -> T:
+        try:
+            msg = c_decode(data, limit)
+        except Exception as exc:  # noqa: BLE001 - MemoryError; nothing but DecodeError may escape
+            raise DecodeError(f"invalid message ({type(exc).__name__}: {exc})") from None
+        if type(msg) is expect:
+            return msg
+        return decode_python(data, max_bytes=max_bytes, expect=expect)
+
+    return decode_expected
+
+
+def decode_python(data: bytes, *, max_bytes: int | None = None, expect: type[T] | None = None) -> T | Any:
+    """:func:`decode` without the compiled fast path (the reference: validates fully, names errors)."""
     try:
         env = _unpack(data, max_bytes or DEFAULT_MAX_BYTES)
         if type(env) is dict and len(env) == 4:  # fast path: a well-formed, valid message (see above)

@@ -88,8 +88,9 @@ class Stamp(_Validated):
 
     @classmethod
     def trusted(cls, seq: int, t_send_ns: int, echo_seq: int = -1, echo_t_send_ns: int = 0,
-                echo_t_recv_ns: int = 0, echo_hold_ns: int = 0) -> Stamp:
-        """Construct without validation, for callers whose values are known-good ints (hot path)."""
+                echo_t_recv_ns: int = 0, echo_hold_ns: int = 0, /) -> Stamp:
+        """Construct without validation, for callers whose values are known-good ints (hot path).
+        With the compiled codec, schemas.codec replaces this by the same constructor in C."""
         obj = _new(cls)
         _set_seq(obj, seq)  # slot descriptors: the frozen dataclass's __setattr__ is bypassed, as in __init__
         _set_t_send(obj, t_send_ns)

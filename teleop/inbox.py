@@ -9,12 +9,13 @@ counted, treated as missing).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from schemas import DecodeError, decode
+from schemas import DecodeError, decoder
 
 _monotonic_ns = time.monotonic_ns
 _tuple_new = tuple.__new__
@@ -23,10 +24,6 @@ _tuple_new = tuple.__new__
 class Received(NamedTuple):
     msg: Any  # a decoded, validated schemas message
     t_recv_ns: int  # our monotonic clock at reception [ns]
-
-
-def _received(msg: Any, t_recv_ns: int) -> Received:
-    return _tuple_new(Received, (msg, t_recv_ns))  # what Received(msg, t) does, minus its Python __new__
 
 
 @dataclass
@@ -42,20 +39,78 @@ class InboxStats:
     internal_errors: int = 0  # anything else in the callback (should stay 0)
 
 
-class Inbox:
-    """One-slot inbox for messages of class ``expect`` (thread-safe; one producer, one consumer)."""
+class _PySlot:
+    """The sequence-ordered one-slot handoff in Python, behind a lock: the reference implementation of
+    ``teleop._slot.Slot`` (which is the same state machine in one GIL-atomic C call per method, so the
+    200 Hz receive path takes no lock), and the fallback where the extension is not built.
 
-    def __init__(self, expect: type, *, max_bytes: int | None = None, resync_after: int = 50) -> None:
+    ``offer(item, seq)`` returns a verdict: < 0 rejected (DUPLICATE, OUT_OF_ORDER), > 0 stored, with bit
+    OVERWROTE when the previous item was never taken and RESYNCED when the sender restarted."""
+
+    def __init__(self, resync_after: int = 50) -> None:
+        if resync_after < 1:
+            raise ValueError("resync_after must be >= 1")
+        self._resync_after = resync_after
+        self._lock = threading.Lock()
+        self._latest: Any = None
+        self._fresh = False
+        self.last_seq = -1
+        self._backwards = 0
+
+    def offer(self, item: Any, seq: int) -> int:
+        with self._lock:
+            verdict = STORED
+            if seq <= self.last_seq:
+                if seq == self.last_seq:
+                    return DUPLICATE
+                self._backwards += 1
+                if self._backwards < self._resync_after:
+                    return OUT_OF_ORDER
+                verdict |= RESYNCED
+            self._backwards = 0
+            if self._fresh:
+                verdict |= OVERWROTE
+            self.last_seq = seq
+            self._latest = item
+            self._fresh = True
+            return verdict
+
+    def take(self) -> Any:
+        with self._lock:
+            if not self._fresh:
+                return None
+            self._fresh = False
+            return self._latest
+
+    def peek(self) -> Any:
+        return self._latest
+
+    def reset(self) -> None:
+        with self._lock:
+            self._latest, self._fresh, self.last_seq, self._backwards = None, False, -1, 0
+
+
+STORED, OVERWROTE, RESYNCED, DUPLICATE, OUT_OF_ORDER = 1, 2, 4, -1, -2
+NO_C_SLOT_ENV = "OMNITELEOP_NO_C_SLOT"  # "1": use the Python slot (diagnostics, tests)
+try:
+    if os.environ.get(NO_C_SLOT_ENV, "") not in ("", "0"):
+        raise ImportError(NO_C_SLOT_ENV)
+    from teleop._slot import Slot as _Slot
+except ImportError:  # not built (no C compiler at install time)
+    _Slot = _PySlot
+SLOT = "c" if _Slot is not _PySlot else "python"  # which handoff the inboxes use
+
+
+class Inbox:
+    """One-slot inbox for messages of class ``expect`` (thread-safe: producers and one consumer)."""
+
+    def __init__(self, expect: type, *, max_bytes: int | None = None, resync_after: int = 50,
+                 slot: type | None = None) -> None:
         self.expect = expect
         self.stats = InboxStats()
         self.last_error = ""  # text of the most recent decode error (for logs/diagnostics)
-        self._max_bytes = max_bytes
-        self._resync_after = resync_after
-        self._lock = threading.Lock()
-        self._latest: Received | None = None
-        self._fresh = False
-        self._last_seq = -1
-        self._backwards = 0
+        self._decode = decoder(expect, max_bytes=max_bytes)
+        self._slot = (slot or _Slot)(resync_after=resync_after)
 
     def on_sample(self, sample: Any) -> Received | None:
         """Zenoh subscriber callback; returns what was stored (None: rejected, see the counters)."""
@@ -78,42 +133,32 @@ class Inbox:
         try:
             st.received += 1
             try:
-                msg = decode(data, max_bytes=self._max_bytes, expect=self.expect)
+                msg = self._decode(data)
             except DecodeError as exc:
                 st.decode_errors += 1
                 self.last_error = str(exc)
                 return None
-            seq = msg.stamp.seq
-            item = _received(msg, t_recv_ns)
-            with self._lock:
-                if seq <= self._last_seq:
-                    if seq == self._last_seq:
-                        st.duplicates += 1
-                        return None
-                    self._backwards += 1
-                    if self._backwards < self._resync_after:
-                        st.out_of_order += 1
-                        return None
-                    st.resyncs += 1
-                self._backwards = 0
-                if self._fresh:
-                    st.overwritten += 1
-                self._last_seq = seq
-                self._latest = item
-                self._fresh = True
+            item = _tuple_new(Received, (msg, t_recv_ns))  # Received(msg, t) minus its Python __new__
+            verdict = self._slot.offer(item, msg.stamp.seq)
+            if verdict > 0:
                 st.accepted += 1
+                if verdict & OVERWROTE:
+                    st.overwritten += 1
+                if verdict & RESYNCED:
+                    st.resyncs += 1
                 return item
+            if verdict == DUPLICATE:
+                st.duplicates += 1
+            else:
+                st.out_of_order += 1
+            return None
         except Exception:  # noqa: BLE001 - never raise into the transport thread
             st.internal_errors += 1
             return None
 
     def take(self, now_ns: int | None = None, max_age_ns: int | None = None) -> Received | None:
         """Newest message not taken yet, or None. With ``max_age_ns``, an older one is discarded as stale."""
-        with self._lock:
-            if not self._fresh:
-                return None
-            self._fresh = False
-            item = self._latest
+        item = self._slot.take()
         if max_age_ns is not None and item is not None:
             now = _monotonic_ns() if now_ns is None else now_ns
             if now - item.t_recv_ns > max_age_ns:
@@ -123,9 +168,8 @@ class Inbox:
 
     def peek(self) -> Received | None:
         """Newest accepted message (taken or not), without consuming it."""
-        return self._latest
+        return self._slot.peek()
 
     def reset(self) -> None:
         """Forget sequence state (e.g. when the peer's liveliness token reappears)."""
-        with self._lock:
-            self._latest, self._fresh, self._last_seq, self._backwards = None, False, -1, 0
+        self._slot.reset()

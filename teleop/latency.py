@@ -92,9 +92,18 @@ class LatencyTracker:
 
     def on_incoming(self, stamp: Stamp, now_ns: int) -> float | None:
         """Record a peer message received at ``now_ns`` (our clock). Returns its RTT sample [s] or None."""
+        self.echo_incoming(stamp, now_ns)
+        return self.sample_incoming(stamp, now_ns)
+
+    def echo_incoming(self, stamp: Stamp, now_ns: int) -> None:
+        """First half of :meth:`on_incoming`: what the next ``stamp_outgoing`` echoes. A responder calls
+        this, sends its answer, then :meth:`sample_incoming`, so the answer does not wait for bookkeeping."""
         self._last_peer_seq = stamp.seq
         self._last_peer_t_send = stamp.t_send_ns
         self._last_recv_local = now_ns
+
+    def sample_incoming(self, stamp: Stamp, now_ns: int) -> float | None:
+        """Second half of :meth:`on_incoming`: the RTT sample carried by the peer's echo [s], or None."""
         if stamp.echo_seq < 0:
             return None
         t1, t2, t3 = stamp.echo_t_send_ns, stamp.echo_t_recv_ns, stamp.t_send_ns

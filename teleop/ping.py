@@ -32,16 +32,20 @@ class PingServer:
         self.answered = 0
 
     def _on_sample(self, sample: object) -> None:
+        # Answer first; everything the answer does not need comes after the put. Zenoh runs this
+        # subscriber's callbacks one at a time, so the inbox cannot change between on_sample and take.
         try:
-            if self.inbox.on_sample(sample) is None:  # rejected: counted in inbox.stats
+            item = self.inbox.on_sample(sample)
+            if item is None:  # rejected: counted in inbox.stats
                 return
-            item = self.inbox.take()
-            if item is None:
-                return
-            with self._lock:
-                self.tracker.on_incoming(item.msg.stamp, item.t_recv_ns)
-                self._pub.publish(_ANSWER)
-                self.answered += 1
+            stamp, t_recv = item.msg.stamp, item.t_recv_ns
+            tracker = self.tracker
+            tracker.echo_incoming(stamp, t_recv)  # only stamp_outgoing reads this: no lock needed
+            answered = self._pub.publish(_ANSWER)
+            self.inbox.take()
+            with self._lock:  # report() reads the samples from another thread
+                tracker.sample_incoming(stamp, t_recv)
+                self.answered += answered
         except Exception:  # noqa: BLE001 - never raise into zenoh
             pass
 
