@@ -8,7 +8,7 @@ Variants: ``udp`` (raw socket), ``zenoh`` (bare zenoh: plain bytes the size of o
 of our real feedback down, same QoS), ``msgpack`` (bare zenoh plus msgpack unpack/pack of the same two
 messages and nothing else: the serialisation floor, no validation, stamping or inbox) and ``ours``
 (Transport publisher with latency stamp, PingServer echo: strict decode, inbox accounting, tracker), with
-whichever codec and inbox slot the install has (compiled where a C compiler was present; printed).
+whichever codec and inbox receive path the install has (compiled where a C compiler was present; printed).
 
 Target: our RTT p50 within 1.2x of bare zenoh.
 """
@@ -30,7 +30,7 @@ import zenoh
 
 import schemas
 from schemas import FeedbackWrench, Stamp, TwistCommand, decode, encode
-from teleop.inbox import SLOT as inbox_slot
+from teleop.inbox import RECEIVER as inbox_rx
 from teleop.inbox import Inbox
 from teleop.latency import LatencyTracker
 from teleop.ping import PingServer
@@ -247,7 +247,7 @@ def run(*, n: int, block: int = 25) -> dict:
                 child.wait()
     ratio = rows["ours"]["rtt_p50_us"] / rows["zenoh"]["rtt_p50_us"]
     floor = rows["msgpack"]["rtt_p50_us"] / rows["zenoh"]["rtt_p50_us"]
-    return {"codec": schemas.FAST_CODEC, "slot": inbox_slot, "payload_bytes": PAYLOAD,
+    return {"codec": schemas.FAST_CODEC, "receiver": inbox_rx, "payload_bytes": PAYLOAD,
             "payload_down_bytes": PAYLOAD_DOWN, "count": n,
             "codec_twist_roundtrip_us": codec_us, "rows": rows, "ours_over_zenoh_p50": ratio,
             "msgpack_over_zenoh_p50": floor, "target_ratio": 1.2, "ok": ratio <= 1.2}
@@ -268,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"payload {res['payload_bytes']} B up, {res['payload_down_bytes']} B down, {res['count']} round trips "
           "each (interleaved), loopback, echo in a child process")
     print(f"codec TwistCommand encode+decode: {res['codec_twist_roundtrip_us']:.2f} us "
-          f"(codec: {res['codec']}, inbox slot: {res['slot']})")
+          f"(codec: {res['codec']}, inbox receiver: {res['receiver']})")
     print(f"{'variant':8} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'lost':>5} {'x udp':>6} {'x zenoh':>8}")
     for name, r in res["rows"].items():
         print(f"{name:8} {r['rtt_p50_us']:8.1f} {r['rtt_p99_us']:8.1f} {r['rtt_max_us']:9.1f} {r['lost']:5d} "

@@ -221,7 +221,7 @@ static int rd_int(Rd *r, int64_t *out) { /* any msgpack integer that fits int64 
             uint64_t m = (uint64_t)1 << (8 * n - 1);
             v = (v ^ m) - m; /* sign-extend */
         }
-        *out = (int64_t)v;
+        memcpy(out, &v, 8); /* two's complement bits -> int64 without an implementation-defined cast */
     } else {
         if (v > (uint64_t)INT64_MAX) return 0; /* above every stamp field's range */
         *out = (int64_t)v;
@@ -254,6 +254,7 @@ static PyObject *fc_decode(PyObject *self, PyObject *const *args, Py_ssize_t nar
         PyErr_Clear();
         Py_RETURN_NONE;
     }
+    if (limit < 0) Py_RETURN_NONE; /* the Python path rejects every payload against it */
     Py_ssize_t size = PyBytes_GET_SIZE(args[0]);
     Rd r = {(const unsigned char *)PyBytes_AS_STRING(args[0]), NULL};
     r.end = r.p + size;

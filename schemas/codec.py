@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import threading
+import warnings
 from typing import Any, TypeVar
 
 import msgpack
@@ -136,21 +137,30 @@ _FAST: dict[str, tuple[type, Any]] = {name: (cls, _gen_fast_decoder(cls)) for na
 # vectors, enum strings: TwistCommand, FeedbackWrench) from layouts built here from the same field kinds.
 # Its encoder writes the Python encoder's bytes exactly; its decoder accepts only our canonical shape and
 # returns None for anything else, which then takes the Python path (the reference, which names errors).
+_C_MAX_BYTES, _C_MAX_FIELDS, _C_MAX_NAME, _C_MAX_CHOICES, _C_MAX_CHOICE, _C_MAX_TYPES = 1024, 15, 31, 8, 255, 4
+
+
 def _c_layout(cls: type) -> tuple | None:
+    """The C codec's description of ``cls``, or None if ``cls`` does not fit it (then Python handles it)."""
     fields = []
     for f in dataclasses.fields(cls):
         kind = f.metadata.get("kind")
         if kind is None:
             continue
         descr = cls.__dict__[f.name]
+        if len(f.name.encode()) > _C_MAX_NAME:
+            return None
         if isinstance(kind, Bool):
             fields.append((f.name, 1, 0, (), descr))
         elif isinstance(kind, Vec) and not kind.n_max and kind.n <= 15:
             fields.append((f.name, 2, kind.n, (), descr))
-        elif isinstance(kind, Str) and kind.choices and len(kind.choices) <= 8:
+        elif (isinstance(kind, Str) and 0 < len(kind.choices) <= _C_MAX_CHOICES
+              and all(len(c.encode()) <= _C_MAX_CHOICE for c in kind.choices)):
             fields.append((f.name, 3, len(kind.choices), tuple(kind.choices), descr))
         else:
             return None
+    if len(fields) > _C_MAX_FIELDS or cls.MAX_BYTES > _C_MAX_BYTES or len(cls.TYPE.encode()) > _C_MAX_NAME:
+        return None
     return (cls, cls.TYPE, cls.MAX_BYTES, cls.__dict__["stamp"], tuple(fields))
 
 
@@ -165,12 +175,17 @@ def _load_fast_codec() -> tuple[Any, Any, tuple[type, ...]]:
     except ImportError:  # not built (no C compiler at install time): the Python codec does everything
         return None, None, ()
     layouts = tuple(lay for cls in MESSAGE_TYPES.values() if (lay := _c_layout(cls)) is not None)
-    _fastcodec.configure(SCHEMA_MAJOR, SCHEMA_MINOR, Stamp,
-                         tuple(Stamp.__dict__[f.name] for f in dataclasses.fields(Stamp)), layouts)
+    try:
+        _fastcodec.configure(SCHEMA_MAJOR, SCHEMA_MINOR, Stamp,
+                             tuple(Stamp.__dict__[f.name] for f in dataclasses.fields(Stamp)),
+                             layouts[:_C_MAX_TYPES])
+    except (TypeError, ValueError) as exc:  # a layout the C side refuses: run the Python codec, say why
+        warnings.warn(f"schemas: compiled codec not used ({exc})", RuntimeWarning, stacklevel=2)
+        return None, None, ()
     # Stamp.trusted runs for every message sent; from Python its six slot calls cost ~3.5 us in a cold
     # callback. The C function is the same constructor (a builtin: no binding, called as Stamp.trusted).
     Stamp.trusted = _fastcodec.stamp
-    return _fastcodec.encode, _fastcodec.decode, tuple(lay[0] for lay in layouts)
+    return _fastcodec.encode, _fastcodec.decode, tuple(lay[0] for lay in layouts[:_C_MAX_TYPES])
 
 
 trusted_stamp_python = Stamp.trusted  # the Python constructor (reference for tests)
@@ -278,6 +293,17 @@ def decoder(expect: type[T] | None = None, *, max_bytes: int | None = None) -> A
         return decode_python(data, max_bytes=max_bytes, expect=expect)
 
     return decode_expected
+
+
+def python_decoder(expect: type[T] | None = None, *, max_bytes: int | None = None) -> Any:
+    """:func:`decoder` without the compiled path (for callers that already tried :func:`fast_decoder`)."""
+    return lambda data: decode_python(data, max_bytes=max_bytes, expect=expect)
+
+
+def fast_decoder(expect: type) -> Any:
+    """The compiled accept-or-decline decoder ``f(data, limit) -> message | None`` for ``expect`` (limit 0:
+    the type's own), or None when ``expect`` has none. Declined bytes go to :func:`python_decoder`."""
+    return _c_decode if _c_decode is not None and expect in FAST_TYPES else None
 
 
 def decode_python(data: bytes, *, max_bytes: int | None = None, expect: type[T] | None = None) -> T | Any:

@@ -42,6 +42,11 @@ def _cmd(args: argparse.Namespace) -> int:
         shutil.rmtree(d, ignore_errors=True)
     if stale:
         print(f"teleop precompile: removed {len(stale)} cache(s) of earlier kernel sources")
+    import schemas
+    from teleop.inbox import RECEIVER
+
+    print(f"teleop precompile: message path: codec {schemas.FAST_CODEC}, inbox receiver {RECEIVER} "
+          "(c = compiled; python = no C compiler at install, or disabled by environment)")
     return 0
 
 

@@ -12,10 +12,11 @@ from __future__ import annotations
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
 from schemas import DecodeError, decoder
+from schemas.codec import fast_decoder, python_decoder
 
 _monotonic_ns = time.monotonic_ns
 _tuple_new = tuple.__new__
@@ -39,41 +40,83 @@ class InboxStats:
     internal_errors: int = 0  # anything else in the callback (should stay 0)
 
 
-class _PySlot:
-    """The sequence-ordered one-slot handoff in Python, behind a lock: the reference implementation of
-    ``teleop._slot.Slot`` (which is the same state machine in one GIL-atomic C call per method, so the
-    200 Hz receive path takes no lock), and the fallback where the extension is not built.
+class _PyReceiver:
+    """The inbox's receive path in Python: the reference implementation of ``teleop._inbox.Receiver``
+    (the same steps in C, one GIL-atomic call per sample, no lock) and the fallback where the extension
+    is not built. Calling it with a zenoh sample (or ``push(data, t_recv_ns)``) decodes, then stores the
+    message if its seq is newer than the newest stored one, counting every message that is not stored."""
 
-    ``offer(item, seq)`` returns a verdict: < 0 rejected (DUPLICATE, OUT_OF_ORDER), > 0 stored, with bit
-    OVERWROTE when the previous item was never taken and RESYNCED when the sender restarted."""
-
-    def __init__(self, resync_after: int = 50) -> None:
+    def __init__(self, decode: Any, fast: Any, limit: int, expect: type, decode_error: type, received: type,
+                 resync_after: int = 50) -> None:
         if resync_after < 1:
             raise ValueError("resync_after must be >= 1")
+        self._decode, self._fast, self._limit, self._expect = decode, fast, limit, expect
+        self._decode_error, self._received_cls = decode_error, received
         self._resync_after = resync_after
         self._lock = threading.Lock()
         self._latest: Any = None
         self._fresh = False
         self.last_seq = -1
         self._backwards = 0
+        self.last_error = ""
+        self.received = self.accepted = self.decode_errors = self.duplicates = self.out_of_order = 0
+        self.stale = self.overwritten = self.resyncs = self.internal_errors = 0
 
-    def offer(self, item: Any, seq: int) -> int:
+    def __call__(self, sample: Any) -> Any:
+        t = _monotonic_ns()
+        try:
+            data = sample.payload.to_bytes()
+        except Exception:  # noqa: BLE001 - the callback must never raise
+            self.received += 1
+            self.internal_errors += 1
+            return None
+        return self.push(data, t)
+
+    def push(self, data: bytes, t_recv_ns: int) -> Any:
+        self.received += 1
+        msg = None
+        if self._fast is not None:
+            try:
+                msg = self._fast(data, self._limit)
+            except Exception:  # noqa: BLE001 - MemoryError or a decline: the full decoder decides
+                msg = None
+        try:
+            if type(msg) is not self._expect:
+                msg = self._decode(data)
+        except self._decode_error as exc:
+            self.decode_errors += 1
+            try:
+                self.last_error = str(exc)
+            except Exception:  # noqa: BLE001 - keep the previous text (as the C receiver does)
+                pass
+            return None
+        except Exception:  # noqa: BLE001 - never raise into the transport thread
+            self.internal_errors += 1
+            return None
+        try:
+            seq = msg.stamp.seq
+            item = _tuple_new(self._received_cls, (msg, t_recv_ns))
+        except Exception:  # noqa: BLE001
+            self.internal_errors += 1
+            return None
         with self._lock:
-            verdict = STORED
             if seq <= self.last_seq:
                 if seq == self.last_seq:
-                    return DUPLICATE
+                    self.duplicates += 1
+                    return None
                 self._backwards += 1
                 if self._backwards < self._resync_after:
-                    return OUT_OF_ORDER
-                verdict |= RESYNCED
+                    self.out_of_order += 1
+                    return None
+                self.resyncs += 1
             self._backwards = 0
             if self._fresh:
-                verdict |= OVERWROTE
+                self.overwritten += 1
             self.last_seq = seq
             self._latest = item
             self._fresh = True
-            return verdict
+            self.accepted += 1
+            return item
 
     def take(self) -> Any:
         with self._lock:
@@ -90,86 +133,66 @@ class _PySlot:
             self._latest, self._fresh, self.last_seq, self._backwards = None, False, -1, 0
 
 
-STORED, OVERWROTE, RESYNCED, DUPLICATE, OUT_OF_ORDER = 1, 2, 4, -1, -2
-NO_C_SLOT_ENV = "OMNITELEOP_NO_C_SLOT"  # "1": use the Python slot (diagnostics, tests)
+NO_C_INBOX_ENV = "OMNITELEOP_NO_C_INBOX"  # "1": use the Python receiver (diagnostics, tests)
 try:
-    if os.environ.get(NO_C_SLOT_ENV, "") not in ("", "0"):
-        raise ImportError(NO_C_SLOT_ENV)
-    from teleop._slot import Slot as _Slot
+    if os.environ.get(NO_C_INBOX_ENV, "") not in ("", "0"):
+        raise ImportError(NO_C_INBOX_ENV)
+    from teleop._inbox import Receiver as _Receiver
 except ImportError:  # not built (no C compiler at install time)
-    _Slot = _PySlot
-SLOT = "c" if _Slot is not _PySlot else "python"  # which handoff the inboxes use
+    _Receiver = _PyReceiver
+RECEIVER = "c" if _Receiver is not _PyReceiver else "python"  # which receive path the inboxes use
+_STAT_FIELDS = tuple(f.name for f in fields(InboxStats))
 
 
 class Inbox:
-    """One-slot inbox for messages of class ``expect`` (thread-safe: producers and one consumer)."""
+    """One-slot inbox for messages of class ``expect`` (thread-safe: producers and one consumer).
+
+    ``on_sample`` is the receiver object itself (zenoh calls it directly: with the C receiver no Python
+    frame runs per sample). ``stats`` is a snapshot of the counters."""
 
     def __init__(self, expect: type, *, max_bytes: int | None = None, resync_after: int = 50,
-                 slot: type | None = None) -> None:
+                 receiver: type | None = None) -> None:
         self.expect = expect
-        self.stats = InboxStats()
-        self.last_error = ""  # text of the most recent decode error (for logs/diagnostics)
-        self._decode = decoder(expect, max_bytes=max_bytes)
-        self._slot = (slot or _Slot)(resync_after=resync_after)
+        fast = fast_decoder(expect)  # tried first; what it declines goes to the full Python decoder
+        full = python_decoder(expect, max_bytes=max_bytes) if fast is not None else decoder(expect, max_bytes=max_bytes)
+        self._rx = (receiver or _Receiver)(full, fast, max_bytes or 0, expect, DecodeError, Received, resync_after)
+        self.on_sample = self._rx  # zenoh subscriber callback: sample -> stored item, or None if rejected
+        self.push_received = self._rx.push  # (data, t_recv_ns) -> stored item, or None if rejected
 
-    def on_sample(self, sample: Any) -> Received | None:
-        """Zenoh subscriber callback; returns what was stored (None: rejected, see the counters)."""
-        t = _monotonic_ns()
-        try:
-            data = sample.payload.to_bytes()
-        except Exception:  # noqa: BLE001 - the callback must never raise
-            self.stats.received += 1
-            self.stats.internal_errors += 1
-            return None
-        return self.push_received(data, t)
+    @property
+    def stats(self) -> InboxStats:
+        """The counters now (a snapshot)."""
+        rx = self._rx
+        return InboxStats(*(getattr(rx, name) for name in _STAT_FIELDS))
+
+    @property
+    def last_error(self) -> str:
+        """Text of the most recent decode error (for logs/diagnostics)."""
+        return self._rx.last_error
+
+    def count_internal_error(self) -> None:
+        """Count a sample that failed before reaching the inbox (received, and an internal error)."""
+        self._rx.received += 1
+        self._rx.internal_errors += 1
 
     def push(self, data: bytes, t_recv_ns: int) -> bool:
         """Offer raw bytes received at ``t_recv_ns``; True if stored as the newest message."""
-        return self.push_received(data, t_recv_ns) is not None
-
-    def push_received(self, data: bytes, t_recv_ns: int) -> Received | None:
-        """:meth:`push` returning the stored item (None if rejected), for callers that answer right away."""
-        st = self.stats
-        try:
-            st.received += 1
-            try:
-                msg = self._decode(data)
-            except DecodeError as exc:
-                st.decode_errors += 1
-                self.last_error = str(exc)
-                return None
-            item = _tuple_new(Received, (msg, t_recv_ns))  # Received(msg, t) minus its Python __new__
-            verdict = self._slot.offer(item, msg.stamp.seq)
-            if verdict > 0:
-                st.accepted += 1
-                if verdict & OVERWROTE:
-                    st.overwritten += 1
-                if verdict & RESYNCED:
-                    st.resyncs += 1
-                return item
-            if verdict == DUPLICATE:
-                st.duplicates += 1
-            else:
-                st.out_of_order += 1
-            return None
-        except Exception:  # noqa: BLE001 - never raise into the transport thread
-            st.internal_errors += 1
-            return None
+        return self._rx.push(data, t_recv_ns) is not None
 
     def take(self, now_ns: int | None = None, max_age_ns: int | None = None) -> Received | None:
         """Newest message not taken yet, or None. With ``max_age_ns``, an older one is discarded as stale."""
-        item = self._slot.take()
+        item = self._rx.take()
         if max_age_ns is not None and item is not None:
             now = _monotonic_ns() if now_ns is None else now_ns
             if now - item.t_recv_ns > max_age_ns:
-                self.stats.stale += 1
+                self._rx.stale += 1
                 return None
         return item
 
     def peek(self) -> Received | None:
         """Newest accepted message (taken or not), without consuming it."""
-        return self._slot.peek()
+        return self._rx.peek()
 
     def reset(self) -> None:
         """Forget sequence state (e.g. when the peer's liveliness token reappears)."""
-        self._slot.reset()
+        self._rx.reset()

@@ -131,8 +131,7 @@ class ZenohLink(_LinkBase):
             try:
                 data = sample.payload.to_bytes()
             except Exception:  # noqa: BLE001 - never raise into zenoh
-                box.stats.received += 1
-                box.stats.internal_errors += 1
+                box.count_internal_error()
                 return
             if self.tap is not None:
                 self.tap("rx", stream, data, t)

@@ -1,6 +1,7 @@
-"""One populated example of every wire message (shared by the schema tests)."""
+"""One populated example of every wire message, and a byte mutator (shared by the schema tests)."""
 
 import numpy as np
+from hypothesis import strategies as st
 
 from schemas import Event, FeedbackWrench, Stamp, Status, Telemetry, TwistCommand
 
@@ -20,3 +21,22 @@ EXAMPLES = [
     Status(role="aerial", state="ENGAGED", software_version="0.1.0", config_hash="abcd", stamp=STAMP),
     Event(severity="warning", code="link.lost", text="no command for 100 ms \u2014 HOLD", stamp=STAMP),
 ]
+
+
+def mutate(valid: bytes, data, max_ops: int = 6, ops=("flip", "set", "insert", "delete", "truncate")) -> bytes:
+    """``valid`` with 1..max_ops random byte edits drawn from hypothesis ``data``."""
+    buf = bytearray(valid)
+    for _ in range(data.draw(st.integers(1, max_ops))):
+        op = data.draw(st.sampled_from(ops))
+        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
+        if op == "flip" and buf:
+            buf[i] ^= 1 << data.draw(st.integers(0, 7))
+        elif op == "set" and buf:
+            buf[i] = data.draw(st.integers(0, 255))
+        elif op == "insert":
+            buf.insert(i, data.draw(st.integers(0, 255)))
+        elif op == "delete" and buf:
+            del buf[i]
+        elif op == "truncate":
+            del buf[i:]
+    return bytes(buf)

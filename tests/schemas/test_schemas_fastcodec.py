@@ -18,7 +18,7 @@ import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from schemas_examples import EXAMPLES
+from schemas_examples import EXAMPLES, mutate
 
 from schemas import MODES, DecodeError, FeedbackWrench, Stamp, TwistCommand, codec, decode, encode
 
@@ -67,11 +67,14 @@ def _agree(data, max_bytes=None):
     return got, want
 
 
-def test_built_where_a_compiler_exists():
+def test_extensions_built_where_a_compiler_exists():
     if not HAVE_CC:
         pytest.skip("no C compiler or Python headers on this machine: the Python codec runs alone")
     assert codec.FAST_CODEC == "c", "a C compiler is here but schemas._fastcodec did not build or load"
     assert set(codec.FAST_TYPES) == {TwistCommand, FeedbackWrench}
+    from teleop import inbox
+
+    assert inbox.RECEIVER == "c", "a C compiler is here but teleop._inbox did not build or load"
 
 
 @needs_c
@@ -96,21 +99,7 @@ def test_own_bytes_always_take_the_c_path(msg):
 @FAST
 @given(st.sampled_from([encode(m) for m in EXAMPLES[:2]]), st.data())
 def test_mutated_bytes_agree_with_python(valid, data):
-    buf = bytearray(valid)
-    for _ in range(data.draw(st.integers(1, 4))):
-        op = data.draw(st.sampled_from(["flip", "set", "insert", "delete", "truncate"]))
-        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
-        if op == "flip" and buf:
-            buf[i] ^= 1 << data.draw(st.integers(0, 7))
-        elif op == "set" and buf:
-            buf[i] = data.draw(st.integers(0, 255))
-        elif op == "insert":
-            buf.insert(i, data.draw(st.integers(0, 255)))
-        elif op == "delete" and buf:
-            del buf[i]
-        elif op == "truncate":
-            del buf[i:]
-    _agree(bytes(buf))
+    _agree(mutate(valid, data, max_ops=4))
 
 
 @needs_c
@@ -249,15 +238,17 @@ def test_no_reference_leaks():
 
 def _python_only(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                          env={**__import__("os").environ, codec.NO_C_CODEC_ENV: "1"})
+                          env={**__import__("os").environ, codec.NO_C_CODEC_ENV: "1", "OMNITELEOP_NO_C_INBOX": "1"})
 
 
 def test_python_codec_alone_gives_the_same_bytes():
-    """What a machine without a compiler runs: same wire bytes, same decoded messages."""
-    code = ("import sys; sys.path.insert(0, 'tests/schemas'); from schemas_examples import EXAMPLES; "
+    """What a machine without a compiler runs (both Python fallbacks): same wire bytes, same messages."""
+    code = ("import sys; sys.path.insert(0, 'tests/schemas'); from schemas_examples import EXAMPLES, mutate; "
             "from schemas import codec, encode, decode; assert codec.FAST_CODEC == 'python'; "
             "print(','.join(encode(m).hex() for m in EXAMPLES)); "
-            "assert all(decode(encode(m)) == m for m in EXAMPLES)")
+            "assert all(decode(encode(m)) == m for m in EXAMPLES); "
+            "from teleop.inbox import RECEIVER, Inbox; assert RECEIVER == 'python'; "
+            "box = Inbox(type(EXAMPLES[0])); assert box.push(encode(EXAMPLES[0]), 1) and box.take().msg == EXAMPLES[0]")
     res = _python_only(code)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == ",".join(encode(m).hex() for m in EXAMPLES)
@@ -279,3 +270,31 @@ def test_misconfiguration_is_an_error_and_disables_the_c_path():
             "print('ok')")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+
+
+def test_layouts_the_c_codec_cannot_hold_stay_in_python():
+    """A new message type outside the C codec's limits must not break the import: it is left to Python."""
+    from dataclasses import dataclass, field
+    from typing import ClassVar
+
+    from schemas.fields import Bool
+    from schemas.messages import Telemetry, _Message, wire
+
+    @dataclass(frozen=True, slots=True, kw_only=True)
+    class Heartbeat(_Message):
+        TYPE: ClassVar[str] = "Heartbeat"
+        alive: bool = wire(Bool(), "test field", False)
+        stamp: Stamp = field(default_factory=Stamp)
+
+    assert codec._c_layout(Heartbeat) is None  # default MAX_BYTES 4096 > the C buffer
+    Heartbeat.MAX_BYTES = 512
+    assert codec._c_layout(Heartbeat) is not None
+    assert codec._c_layout(Telemetry) is None  # float scalars and variable-length vectors
+
+
+@needs_c
+def test_negative_byte_limit_rejects_on_both_paths():
+    data = encode(EXAMPLES[0])
+    assert codec._c_decode(data, -1) is None
+    with pytest.raises(DecodeError, match="exceeds"):
+        decode(data, max_bytes=-1)

@@ -5,7 +5,7 @@ import math
 import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from schemas_examples import EXAMPLES
+from schemas_examples import EXAMPLES, mutate
 
 from schemas import DecodeError, FeedbackWrench, Stamp, TwistCommand, decode, encode
 
@@ -33,19 +33,7 @@ def test_arbitrary_bytes(data):
 @FAST
 @given(st.sampled_from(VALID), st.data())
 def test_mutated_valid_messages(valid, data):
-    buf = bytearray(valid)
-    for _ in range(data.draw(st.integers(1, 6))):
-        op = data.draw(st.sampled_from(["flip", "insert", "delete", "truncate"]))
-        i = data.draw(st.integers(0, max(0, len(buf) - 1)))
-        if op == "flip" and buf:
-            buf[i] ^= 1 << data.draw(st.integers(0, 7))
-        elif op == "insert":
-            buf.insert(i, data.draw(st.integers(0, 255)))
-        elif op == "delete" and buf:
-            del buf[i]
-        elif op == "truncate":
-            del buf[i:]
-    _decode_or_error(bytes(buf))
+    _decode_or_error(mutate(valid, data, ops=("flip", "insert", "delete", "truncate")))
 
 
 json_values = st.recursive(

@@ -1,9 +1,11 @@
 """Latest-value inbox: newest valid message only, every rejection counted, the callback never raises.
 
-Every behaviour test runs on both handoffs: the compiled ``teleop._slot.Slot`` and the Python reference.
+Every behaviour test runs on both receive paths: the compiled ``teleop._inbox.Receiver`` and the Python
+reference ``teleop.inbox._PyReceiver``.
 """
 
 import math
+import sys
 import threading
 
 import msgpack
@@ -15,32 +17,31 @@ from schemas import FeedbackWrench, Stamp, TwistCommand, encode
 from teleop import inbox as inbox_mod
 
 try:
-    from teleop._slot import Slot as CSlot
-except ImportError:  # not built: only the Python slot is tested
-    CSlot = None
-SLOTS = [pytest.param(CSlot, id="c", marks=pytest.mark.skipif(CSlot is None, reason="teleop._slot not built")),
-         pytest.param(inbox_mod._PySlot, id="python")]
+    from teleop._inbox import Receiver as CReceiver
+except ImportError:  # not built: only the Python receiver is tested
+    CReceiver = None
+RECEIVERS = [pytest.param(CReceiver, id="c", marks=pytest.mark.skipif(CReceiver is None,
+                                                                      reason="teleop._inbox not built")),
+             pytest.param(inbox_mod._PyReceiver, id="python")]
+_RX = [inbox_mod._Receiver]
 
 
-_SLOT = [inbox_mod._Slot]
-
-
-@pytest.fixture(params=SLOTS)
-def slot(request):
-    _SLOT[0] = request.param
+@pytest.fixture(params=RECEIVERS)
+def rx(request):
+    _RX[0] = request.param
     yield request.param
-    _SLOT[0] = inbox_mod._Slot
+    _RX[0] = inbox_mod._Receiver
 
 
-def Inbox(expect, **kw):  # noqa: N802 - the class under test, built with this run's slot implementation
-    return inbox_mod.Inbox(expect, slot=_SLOT[0], **kw)
+def Inbox(expect, **kw):  # noqa: N802 - the class under test, built with this run's receive path
+    return inbox_mod.Inbox(expect, receiver=_RX[0], **kw)
 
 
 def cmd(seq, **kw):
     return encode(TwistCommand(stamp=Stamp(seq=seq, t_send_ns=seq * 1000), **kw))
 
 
-def test_take_returns_the_newest_once(slot):
+def test_take_returns_the_newest_once(rx):
     box = Inbox(TwistCommand)
     assert box.take() is None
     for seq in range(5):
@@ -52,7 +53,7 @@ def test_take_returns_the_newest_once(slot):
     assert box.stats.accepted == 5 and box.stats.overwritten == 4
 
 
-def test_duplicates_and_out_of_order_are_rejected_and_counted(slot):
+def test_duplicates_and_out_of_order_are_rejected_and_counted(rx):
     box = Inbox(TwistCommand)
     box.push(cmd(10), 0)
     assert not box.push(cmd(10), 1)
@@ -61,7 +62,7 @@ def test_duplicates_and_out_of_order_are_rejected_and_counted(slot):
     assert (box.stats.duplicates, box.stats.out_of_order) == (1, 1)
 
 
-def test_malformed_wrong_type_and_non_finite_are_decode_errors(slot):
+def test_malformed_wrong_type_and_non_finite_are_decode_errors(rx):
     box = Inbox(TwistCommand)
     env = msgpack.unpackb(cmd(1))
     env["body"]["xi_world"][2] = math.nan
@@ -72,7 +73,7 @@ def test_malformed_wrong_type_and_non_finite_are_decode_errors(slot):
     assert box.last_error
 
 
-def test_stale_message_is_discarded_by_take(slot):
+def test_stale_message_is_discarded_by_take(rx):
     box = Inbox(TwistCommand)
     box.push(cmd(1), t_recv_ns=0)
     assert box.take(now_ns=200_000_000, max_age_ns=100_000_000) is None
@@ -81,7 +82,7 @@ def test_stale_message_is_discarded_by_take(slot):
     assert box.take(now_ns=200_000_000, max_age_ns=100_000_000).msg.seq == 2
 
 
-def test_sender_restart_resyncs_after_a_run_of_backwards_seqs(slot):
+def test_sender_restart_resyncs_after_a_run_of_backwards_seqs(rx):
     box = Inbox(TwistCommand, resync_after=5)
     box.push(cmd(1000), 0)
     accepted = [box.push(cmd(k), k) for k in range(10)]
@@ -89,7 +90,7 @@ def test_sender_restart_resyncs_after_a_run_of_backwards_seqs(slot):
     assert box.stats.resyncs == 1 and box.take().msg.seq == 9
 
 
-def test_reset_forgets_sequence_state(slot):
+def test_reset_forgets_sequence_state(rx):
     box = Inbox(TwistCommand)
     box.push(cmd(50), 0)
     box.reset()
@@ -97,7 +98,7 @@ def test_reset_forgets_sequence_state(slot):
     assert box.push(cmd(0), 1)
 
 
-def test_callback_never_raises_on_odd_samples(slot):
+def test_callback_never_raises_on_odd_samples(rx):
     box = Inbox(TwistCommand)
 
     class NoPayload:
@@ -114,61 +115,73 @@ def test_callback_never_raises_on_odd_samples(slot):
     assert box.stats.internal_errors == 2 and box.stats.received == 2
 
 
-def test_the_compiled_slot_is_in_use_where_built():
-    if CSlot is None:
-        pytest.skip("teleop._slot not built (no C compiler)")
-    assert inbox_mod.SLOT == "c" and inbox_mod._Slot is CSlot
+def test_the_compiled_receiver_is_in_use_where_built():
+    if CReceiver is None:
+        pytest.skip("teleop._inbox not built (no C compiler)")
+    assert inbox_mod.RECEIVER == "c" and inbox_mod._Receiver is CReceiver
+    box = inbox_mod.Inbox(TwistCommand)
+    assert type(box.on_sample) is CReceiver  # zenoh calls the C object directly
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.integers(1, 6), st.lists(st.one_of(st.integers(-1, 40).map(lambda s: ("offer", s)),
-                                             st.just(("take", None)), st.just(("reset", None))), max_size=80))
-def test_c_and_python_slots_are_the_same_state_machine(resync_after, ops):
-    if CSlot is None:
-        pytest.skip("teleop._slot not built (no C compiler)")
-    a, b = CSlot(resync_after=resync_after), inbox_mod._PySlot(resync_after=resync_after)
+ops = st.lists(st.one_of(
+    st.integers(-1, 40).map(lambda s: ("push", s)), st.just(("junk", None)), st.just(("nan", None)),
+    st.just(("take", None)), st.just(("reset", None)), st.just(("wrong type", None))), max_size=60)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 6), ops)
+def test_c_and_python_receivers_agree(resync_after, ops):
+    if CReceiver is None:
+        pytest.skip("teleop._inbox not built (no C compiler)")
+    boxes = [inbox_mod.Inbox(TwistCommand, resync_after=resync_after, receiver=r)
+             for r in (CReceiver, inbox_mod._PyReceiver)]
+    nan = msgpack.unpackb(cmd(1))
+    nan["body"]["xi_world"][0] = math.nan
     for i, (op, seq) in enumerate(ops):
-        if op == "offer":
-            assert a.offer(("item", i), seq) == b.offer(("item", i), seq)
+        if op == "push" and seq >= 0:
+            got = [b.push_received(cmd(seq), i) for b in boxes]
+        elif op in ("push", "junk", "nan", "wrong type"):
+            data = {"push": cmd(0)[:-2], "junk": b"\x93\x01", "nan": msgpack.packb(nan),
+                    "wrong type": encode(FeedbackWrench())}[op]
+            got = [b.push_received(data, i) for b in boxes]
         elif op == "take":
-            assert a.take() == b.take()
+            got = [b.take() for b in boxes]
         else:
-            a.reset(), b.reset()
-        assert a.peek() == b.peek() and a.last_seq == b.last_seq
+            got = [b.reset() for b in boxes]
+        assert got[0] == got[1]
+        assert boxes[0].stats == boxes[1].stats and boxes[0].last_error == boxes[1].last_error
+        assert boxes[0].peek() == boxes[1].peek()
 
 
-def test_slot_rejects_bad_arguments(slot):
+def test_receiver_rejects_bad_arguments(rx):
     with pytest.raises(ValueError):
-        slot(resync_after=0)
-    s = slot()
-    with pytest.raises(TypeError):
-        s.offer("item", "seq")
-    assert s.peek() is None and s.take() is None
+        Inbox(TwistCommand, resync_after=0)
 
 
-def test_concurrent_producers_deliver_every_stored_item_exactly_once(slot):
-    """Four threads race offering unique seqs while a consumer takes: every stored item is either taken once
-    or counted as overwritten; nothing is delivered twice, out of order or lost without a count."""
-    s = slot(resync_after=10**9)
-    n, verdicts, taken = 20_000, [[] for _ in range(4)], []
-    done = threading.Event()
-    counter = iter(range(10**9))  # next() on a shared iterator is atomic: unique seqs, offered in any order
+def test_concurrent_producers_deliver_every_stored_message_exactly_once(rx):
+    """Four threads race pushing unique seqs while a consumer takes: every stored message is either
+    taken once or counted as overwritten; nothing is delivered twice, out of order or lost uncounted."""
+    box = Inbox(TwistCommand, resync_after=10**9)
+    n = 5000
+    data = [cmd(k) for k in range(4 * n)]
+    taken, done = [], threading.Event()
+    counter = iter(range(4 * n))  # next() on a shared iterator is atomic: unique seqs, pushed in any order
 
-    def produce(k):
+    def produce():
         for _ in range(n):
-            seq = next(counter)
-            verdicts[k].append((seq, s.offer(seq, seq)))
+            k = next(counter)
+            box.push(data[k], k)
 
     def consume():
         while not done.is_set():
-            item = s.take()
+            item = box.take()
             if item is not None:
-                taken.append(item)
-        item = s.take()
+                taken.append(item.msg.seq)
+        item = box.take()
         if item is not None:
-            taken.append(item)
+            taken.append(item.msg.seq)
 
-    threads = [threading.Thread(target=produce, args=(k,)) for k in range(4)]
+    threads = [threading.Thread(target=produce) for _ in range(4)]
     consumer = threading.Thread(target=consume)
     consumer.start()
     for t in threads:
@@ -177,25 +190,42 @@ def test_concurrent_producers_deliver_every_stored_item_exactly_once(slot):
         t.join()
     done.set()
     consumer.join()
-    stored = [seq for v in verdicts for seq, verdict in v if verdict > 0]
-    overwritten = sum(1 for v in verdicts for _, verdict in v if verdict > 0 and verdict & inbox_mod.OVERWROTE)
-    rejected = [verdict for v in verdicts for _, verdict in v if verdict < 0]
-    assert len(stored) + len(rejected) == 4 * n and len(stored) > n
-    assert set(rejected) <= {inbox_mod.OUT_OF_ORDER}  # seqs are unique: a loser of a race is "late"
-    assert len(set(taken)) == len(taken)  # nothing delivered twice
-    assert taken == sorted(taken)  # in order
-    assert len(taken) + overwritten == len(stored)  # every stored item taken once or counted overwritten
+    s = box.stats
+    assert s.received == 4 * n and s.accepted + s.out_of_order == 4 * n and s.accepted > n
+    assert s.duplicates == s.decode_errors == s.internal_errors == 0
+    assert len(set(taken)) == len(taken) and taken == sorted(taken)  # once each, in order
+    assert len(taken) + s.overwritten == s.accepted  # every stored message taken or counted
 
 
-def test_slot_releases_what_it_no_longer_holds(slot):
-    import sys
+def test_receiver_releases_what_it_no_longer_holds(rx):
+    box = Inbox(TwistCommand)
+    box.push(cmd(1), 0)
+    first = box.peek()
+    base = sys.getrefcount(first)
+    box.push(cmd(2), 0)  # replaces it
+    assert sys.getrefcount(first) == base - 1
+    second = box.take()
+    base2 = sys.getrefcount(second)
+    box.reset()
+    assert sys.getrefcount(second) == base2 - 1 and box.peek() is None
 
-    s, first, second = slot(), object(), object()
-    base = sys.getrefcount(first), sys.getrefcount(second)
-    s.offer(first, 1)
-    assert sys.getrefcount(first) == base[0] + 1
-    s.offer(second, 2)  # replaces first
-    assert sys.getrefcount(first) == base[0] and sys.getrefcount(second) == base[1] + 1
-    assert s.take() is second and s.take() is None
-    s.reset()
-    assert sys.getrefcount(second) == base[1]
+
+def test_errors_are_counted_but_interrupts_propagate(rx):
+    """A failing decoder is an internal error (counted, never raised into zenoh); KeyboardInterrupt is not
+    an error of the message and reaches the caller, on both receive paths alike."""
+    from schemas import DecodeError
+    from teleop.inbox import Received
+
+    def failing(exc):
+        def decode(data):
+            raise exc
+
+        return decode
+
+    boom = rx(failing(RuntimeError("boom")), None, 0, TwistCommand, DecodeError, Received)
+    assert boom.push(b"x", 0) is None and (boom.received, boom.internal_errors) == (1, 1)
+    stop = rx(failing(KeyboardInterrupt()), None, 0, TwistCommand, DecodeError, Received)
+    with pytest.raises(KeyboardInterrupt):
+        stop.push(b"x", 0)
+    bad = rx(failing(DecodeError("bad")), None, 0, TwistCommand, DecodeError, Received)
+    assert bad.push(b"x", 0) is None and bad.decode_errors == 1 and bad.last_error == "bad"
