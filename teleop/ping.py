@@ -32,8 +32,10 @@ class PingServer:
         self.answered = 0
 
     def _on_sample(self, sample: object) -> None:
-        # Answer first; everything the answer does not need comes after the put. Zenoh runs this
-        # subscriber's callbacks one at a time, so the inbox cannot change between on_sample and take.
+        # Answer first; everything the answer does not need comes after the put. take() marks the
+        # answered command consumed; should another callback (a second link) store a newer one before it,
+        # take() consumes that one instead, which its own callback answers: only the overwritten count
+        # can be off by one.
         try:
             item = self.inbox.on_sample(sample)
             if item is None:  # rejected: counted in inbox.stats
