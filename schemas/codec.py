@@ -275,24 +275,8 @@ def decode(data: bytes, *, max_bytes: int | None = None, expect: type[T] | None 
 
 
 def decoder(expect: type[T] | None = None, *, max_bytes: int | None = None) -> Any:
-    """``decode`` with ``expect`` and ``max_bytes`` bound: ``decoder(X)(data)`` is ``decode(data, expect=X)``.
-
-    For receive callbacks: the compiled path runs without the keyword handling of :func:`decode`.
-    """
-    if _c_decode is None or expect not in FAST_TYPES:
-        return lambda data: decode(data, max_bytes=max_bytes, expect=expect)
-    c_decode, limit = _c_decode, max_bytes or 0
-
-    def decode_expected(data: bytes) -> T:
-        try:
-            msg = c_decode(data, limit)
-        except Exception as exc:  # noqa: BLE001 - MemoryError; nothing but DecodeError may escape
-            raise DecodeError(f"invalid message ({type(exc).__name__}: {exc})") from None
-        if type(msg) is expect:
-            return msg
-        return decode_python(data, max_bytes=max_bytes, expect=expect)
-
-    return decode_expected
+    """``decode`` with ``expect`` and ``max_bytes`` bound: ``decoder(X)(data)`` is ``decode(data, expect=X)``."""
+    return lambda data: decode(data, max_bytes=max_bytes, expect=expect)
 
 
 def python_decoder(expect: type[T] | None = None, *, max_bytes: int | None = None) -> Any:
