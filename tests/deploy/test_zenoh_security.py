@@ -128,6 +128,14 @@ def _publisher(stack: ExitStack, session: zenoh.Session, key: str) -> zenoh.Publ
     return pub
 
 
+def _route_up(pub: zenoh.Publisher, inbox: Inbox, like: bytes) -> bool:
+    """Put a probe (as long as ``like``, other bytes) every 20 ms until one reaches ``inbox``. A publisher
+    sees a matching subscriber (through a router: the router's declaration) slightly before the route to
+    the receiver is complete, and the first put can be lost in that window (seen here: 19 of 20)."""
+    probe = bytes(b ^ 0x01 for b in like)
+    return poll(lambda: (pub.put(probe), inbox.count(probe) > 0)[1], DEADLINE_S)
+
+
 def deliveries(sender: zenoh.Session, receiver: zenoh.Session, key: str, payload: bytes = PAYLOAD,
                count: int = COUNT) -> int:
     """For an allowed flow: how many of `count` puts arrive. Waits (up to DEADLINE_S) until the sender's
@@ -138,6 +146,7 @@ def deliveries(sender: zenoh.Session, receiver: zenoh.Session, key: str, payload
         pub = _publisher(stack, sender, key)
         assert poll(lambda: pub.matching_status.matching, DEADLINE_S), \
             f"the publisher on {key} never saw the subscriber within {DEADLINE_S} s"
+        assert _route_up(pub, inbox, payload), f"no probe on {key} arrived within {DEADLINE_S} s"
         send(pub, payload, count)
         poll(lambda: inbox.count(payload) >= count, DEADLINE_S)
         return inbox.count(payload)
@@ -161,6 +170,7 @@ def denied_deliveries(receiver: zenoh.Session, denied: tuple[zenoh.Session, str,
         c_pub = _publisher(stack, c_sender, c_key)
         assert poll(lambda: c_pub.matching_status.matching, DEADLINE_S), \
             f"control: the publisher on {c_key} never saw the subscriber within {DEADLINE_S} s"
+        assert _route_up(c_pub, inbox, c_payload), f"control: no probe on {c_key} arrived within {DEADLINE_S} s"
         send(c_pub, c_payload, count)
         assert poll(lambda: inbox.count(c_payload) >= count, DEADLINE_S), \
             f"control: {inbox.count(c_payload)}/{count} allowed puts on {c_key} arrived"
